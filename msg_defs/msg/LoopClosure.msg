@@ -1,0 +1,11 @@
+# A relative-pose constraint between two submaps found by the loop-closure detector.
+std_msgs/Header header                 # stamp: source centre-ping stamp; frame_id: odom frame
+uint32 source_id                       # the newer submap
+uint32 target_id                       # the earlier submap it closes onto
+builtin_interfaces/Time source_stamp   # centre-ping stamp of the source submap
+builtin_interfaces/Time target_stamp   # centre-ping stamp of the target submap
+geometry_msgs/PoseWithCovariance relative_pose  # T_target_source after fine registration;
+                                       # covariance 6x6 row-major (x y z rotX rotY rotZ)
+uint32 num_matches
+float32 consistency_rms_before         # metres, with DR poses
+float32 consistency_rms_after          # metres, after registration
