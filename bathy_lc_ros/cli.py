@@ -1,0 +1,67 @@
+"""`bathy-lc` command line: one sub-command per module in ``bathy_lc_ros.commands`` (heavy imports inside).
+
+Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``.
+Errors the user can fix (bad input, bad config) print one clear line and exit non-zero, no traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+COMMANDS = ["simulate", "process", "match", "train", "make_dataset", "evaluate", "replay", "live"]
+
+
+class UserError(Exception):
+    """An error caused by the user's input, reported as one line without a traceback."""
+
+
+def _user_error_types() -> tuple[type[BaseException], ...]:
+    from .config.base import ConfigError
+    from .io.bags import BagError
+    from .io.pointcloud2 import PointCloud2Error
+    types: list[type[BaseException]] = [UserError, ConfigError, BagError, PointCloud2Error, FileNotFoundError]
+    try:
+        from .learning.weights import WeightsError  # noqa: WPS433 (optional until learning lands)
+        types.append(WeightsError)
+    except ImportError:
+        pass
+    return tuple(types)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="bathy-lc", description=__doc__.splitlines()[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            mod = importlib.import_module(f"bathy_lc_ros.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"bathy_lc_ros.commands.{name}":
+                continue  # command not available in this build
+            raise
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except _user_error_types() as exc:
+        if args.verbose:
+            raise
+        print(f"bathy-lc {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""Configuration of the loop-closure detection core (candidates, matching, registration, consistency).
+
+Defaults follow Tan et al. (ICRA 2023) where the paper or its public code gives a value
+(see /work/shared/reference/paper-parameters.md); the rest are engineering choices, documented in ``help``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .base import ConfigError, param
+
+
+@dataclass(frozen=True)
+class CandidateConfig:
+    """Which earlier submaps a new submap is compared with (DR centre distance, temporal exclusion)."""
+
+    search_radius_base_m: float = param(100.0, min=0.0, help="xy search radius around the new submap's DR centre "
+                                        "with no drift (submap radius 100 m: centres < 100 m apart overlap well)")
+    search_radius_growth_per_m: float = param(0.02, min=0.0, help="extra radius per metre of DR travel between the "
+                                              "candidate and the new submap (DR drift as a fraction of distance)")
+    search_radius_max_m: float = param(300.0, min=0.0, help="cap on the grown search radius")
+    exclude_last_k: int = param(10, min=0, help="never test the K most recently added submaps")
+    exclude_travel_m: float = param(250.0, min=0.0, help="never test submaps less than this DR travel ago "
+                                    "(consecutive submaps overlap trivially)")
+    grid_cell_m: float = param(100.0, min=1e-3, help="cell size of the spatial hash grid over submap centres")
+
+    def check(self) -> None:
+        if self.search_radius_max_m < self.search_radius_base_m:
+            raise ConfigError("candidates.search_radius_max_m must be >= search_radius_base_m")
+
+
+@dataclass(frozen=True)
+class MatchingConfig:
+    """Keypoint selection and descriptor matching (paper: BF matcher with cross-check)."""
+
+    central_fraction: float = param(0.73, min=0.0, max=1.0, help="keypoint candidates: points within this fraction "
+                                    "of the submap radius (xy), used by the embedding")
+    num_keypoint_candidates: int = param(512, min=1, help="FPS keypoint candidates per submap, used by the embedding")
+    weight_quantile: float = param(0.7, min=0.0, max=1.0, help="keep keypoints whose weight is above this quantile "
+                                   "(threshold: the lower of the two clouds' quantiles)")
+    descriptor_threshold: float = param(0.1, min=0.0, help="max Euclidean distance between matched unit-norm "
+                                        "descriptors (paper value; trained nets may need another)")
+    cross_check: bool = param(True, help="mutual nearest neighbours only")
+    depth_gate_m: float = param(2.0, min=0.0, help="reject matches whose absolute depths differ by more than this")
+    min_matches: int = param(3, min=1, help="a candidate is a loop closure with at least this many matches")
+    keep_multiple: bool = param(False, help="keep every accepted candidate, not only the one with most matches")
+
+
+@dataclass(frozen=True)
+class RegistrationConfig:
+    """Coarse (RANSAC + SVD) and fine (GICP) registration, and the constraint covariance."""
+
+    svd_max_matches: int = param(20, min=3, help="coarse SVD refit on the best N inlier matches (paper: 20)")
+    ransac_iterations: int = param(200, min=1, help="RANSAC minimal-sample (3-point) iterations")
+    ransac_inlier_threshold_m: float = param(3.0, min=0.0, help="a match is an inlier if the transformed source "
+                                             "keypoint lies within this distance of its target keypoint")
+    ransac_min_inliers: int = param(3, min=3, help="reject the coarse alignment with fewer inliers")
+    ransac_min_sample_area_m2: float = param(10.0, min=0.0, help="reject near-collinear samples: triangle area "
+                                             "below this (both clouds)")
+    max_rotation_from_prior_deg: float = param(20.0, min=0.0, max=180.0, help="reject a coarse alignment that "
+                                               "rotates more than this away from the DR relative pose")
+    backend: str = param("small_gicp", choices=("small_gicp", "open3d"), help="GICP implementation "
+                         "(chosen by bench/bench_registration.py)")
+    max_correspondence_distance_m: float = param(5.0, min=0.0, help="GICP max point-pair distance")
+    max_iterations: int = param(50, min=1, help="GICP max iterations")
+    voxel_m: float = param(1.0, min=0.0, help="voxel downsampling before GICP (0 = open3d: none; "
+                           "small_gicp needs > 0)")
+    num_neighbors: int = param(20, min=5, help="neighbours for the per-point covariance")
+    num_threads: int = param(1, min=1, help="GICP threads (small_gicp)")
+    rotation_epsilon_deg: float = param(0.1, min=0.0, help="convergence: last rotation step below this")
+    translation_epsilon_m: float = param(1e-3, min=0.0, help="convergence: last translation step below this")
+    cov_floor_trans_m: float = param(0.1, min=0.0, help="covariance floor: std added (in quadrature) to x, y, z; "
+                                     "GICP's Hessian ignores correlated errors and is over-confident")
+    cov_floor_rot_deg: float = param(0.2, min=0.0, help="covariance floor: std added (in quadrature) to "
+                                     "rotX, rotY, rotZ")
+
+
+@dataclass(frozen=True)
+class ConsistencyConfig:
+    """Roman & Singh (2006) consistency: RMS vertical difference over a common xy grid."""
+
+    cell_m: float = param(2.0, min=1e-3, help="grid cell size in xy")
+    min_points_per_cell: int = param(1, min=1, help="a cell counts for a cloud with at least this many points")
+    min_overlap_cells: int = param(50, min=1, help="reject a closure whose registered overlap has fewer cells")
+    require_improvement: bool = param(True, help="reject a closure whose RMS after registration is not below "
+                                      "the DR (before) RMS")
+
+
+@dataclass(frozen=True)
+class DetectionConfig:
+    """All of the detector's settings."""
+
+    candidates: CandidateConfig = param(factory=CandidateConfig)
+    matching: MatchingConfig = param(factory=MatchingConfig)
+    registration: RegistrationConfig = param(factory=RegistrationConfig)
+    consistency: ConsistencyConfig = param(factory=ConsistencyConfig)
+    seed: int = param(0, min=0, help="RANSAC seed (combined with the submap ids: deterministic per pair)")

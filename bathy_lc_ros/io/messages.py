@@ -1,0 +1,139 @@
+"""Build and read ROS messages (rosbags typestore objects) from/to core types.
+
+The same objects serve bags and live topics: nodes exchange CDR bytes with rclpy (raw pub/sub),
+so this module is the one conversion layer, tested without ROS.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .. import geometry as geo
+from ..types import LoopClosure, Submap, Trajectory
+from .pointcloud2 import PackedCloud, pack_xyz, read_xyz
+from .typestore import LOOP_CLOSURE, SUBMAP, typestore
+
+
+def _t(name: str):
+    return typestore().types[name]
+
+
+def time_msg(stamp_ns: int):
+    stamp_ns = int(stamp_ns)
+    return _t("builtin_interfaces/msg/Time")(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+
+
+def stamp_ns(t: Any) -> int:
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def header(stamp: int, frame_id: str):
+    return _t("std_msgs/msg/Header")(stamp=time_msg(stamp), frame_id=frame_id)
+
+
+def pose_msg(T: np.ndarray):
+    p, q = geo.pose_from_T(T)
+    return _t("geometry_msgs/msg/Pose")(
+        position=_t("geometry_msgs/msg/Point")(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+        orientation=_t("geometry_msgs/msg/Quaternion")(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
+
+
+def T_from_pose_msg(pose: Any) -> np.ndarray:
+    p, q = pose.position, pose.orientation
+    return geo.T_from_pose([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
+
+
+def transform_msg(T: np.ndarray):
+    p, q = geo.pose_from_T(T)
+    return _t("geometry_msgs/msg/Transform")(
+        translation=_t("geometry_msgs/msg/Vector3")(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+        rotation=_t("geometry_msgs/msg/Quaternion")(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
+
+
+def T_from_transform_msg(tr: Any) -> np.ndarray:
+    p, q = tr.translation, tr.rotation
+    return geo.T_from_pose([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
+
+
+def pointcloud2(stamp: int, frame_id: str, packed: PackedCloud):
+    fields = [_t("sensor_msgs/msg/PointField")(name=f.name, offset=f.offset, datatype=f.datatype, count=f.count)
+              for f in packed.fields]
+    return _t("sensor_msgs/msg/PointCloud2")(
+        header=header(stamp, frame_id), height=1, width=packed.width, fields=fields, is_bigendian=False,
+        point_step=packed.point_step, row_step=packed.point_step * packed.width, data=packed.data, is_dense=True)
+
+
+def xyz_cloud(stamp: int, frame_id: str, points: np.ndarray, extra: dict | None = None):
+    return pointcloud2(stamp, frame_id, pack_xyz(points, extra))
+
+
+def odometry(stamp: int, T_odom_base: np.ndarray, frame_id: str = "odom", child_frame_id: str = "base_link",
+             v_body: np.ndarray | None = None):
+    cov = np.zeros(36)
+    twist = _t("geometry_msgs/msg/Twist")(
+        linear=_t("geometry_msgs/msg/Vector3")(*(np.zeros(3) if v_body is None else np.asarray(v_body, float))),
+        angular=_t("geometry_msgs/msg/Vector3")(0.0, 0.0, 0.0))
+    return _t("nav_msgs/msg/Odometry")(
+        header=header(stamp, frame_id), child_frame_id=child_frame_id,
+        pose=_t("geometry_msgs/msg/PoseWithCovariance")(pose=pose_msg(T_odom_base), covariance=cov),
+        twist=_t("geometry_msgs/msg/TwistWithCovariance")(twist=twist, covariance=cov.copy()))
+
+
+def tf_message(stamp: int, transforms: list[tuple[str, str, np.ndarray]]):
+    """transforms: (parent_frame, child_frame, T_parent_child)."""
+    tfs = [_t("geometry_msgs/msg/TransformStamped")(header=header(stamp, parent), child_frame_id=child,
+                                                    transform=transform_msg(T)) for parent, child, T in transforms]
+    return _t("tf2_msgs/msg/TFMessage")(transforms=tfs)
+
+
+def submap_msg(sm: Submap, frame_id: str = "odom"):
+    return _t(SUBMAP)(header=header(sm.stamp_ns, frame_id), id=int(sm.id), pose=pose_msg(sm.T_odom_submap),
+                      first_ping_stamp=time_msg(sm.first_ping_stamp_ns), last_ping_stamp=time_msg(sm.last_ping_stamp_ns),
+                      cloud=xyz_cloud(sm.stamp_ns, f"submap_{sm.id}", sm.points))
+
+
+def submap_from_msg(msg: Any, context: str = "Submap") -> Submap:
+    pts = read_xyz(msg.cloud, context=context).astype(np.float32)
+    return Submap(id=int(msg.id), stamp_ns=stamp_ns(msg.header.stamp), T_odom_submap=T_from_pose_msg(msg.pose),
+                  first_ping_stamp_ns=stamp_ns(msg.first_ping_stamp), last_ping_stamp_ns=stamp_ns(msg.last_ping_stamp),
+                  points=pts)
+
+
+def loop_closure_msg(lc: LoopClosure, frame_id: str = "odom"):
+    cov = np.asarray(lc.covariance, dtype=float).reshape(36)
+    return _t(LOOP_CLOSURE)(
+        header=header(lc.source_stamp_ns, frame_id), source_id=int(lc.source_id), target_id=int(lc.target_id),
+        source_stamp=time_msg(lc.source_stamp_ns), target_stamp=time_msg(lc.target_stamp_ns),
+        relative_pose=_t("geometry_msgs/msg/PoseWithCovariance")(pose=pose_msg(lc.T_target_source), covariance=cov),
+        num_matches=int(lc.num_matches), consistency_rms_before=float(lc.consistency_rms_before),
+        consistency_rms_after=float(lc.consistency_rms_after))
+
+
+def loop_closure_from_msg(msg: Any) -> LoopClosure:
+    return LoopClosure(
+        source_id=int(msg.source_id), target_id=int(msg.target_id), source_stamp_ns=stamp_ns(msg.source_stamp),
+        target_stamp_ns=stamp_ns(msg.target_stamp), T_target_source=T_from_pose_msg(msg.relative_pose.pose),
+        covariance=np.asarray(msg.relative_pose.covariance, dtype=float).reshape(6, 6),
+        num_matches=int(msg.num_matches), consistency_rms_before=float(msg.consistency_rms_before),
+        consistency_rms_after=float(msg.consistency_rms_after))
+
+
+def path_msg(stamp: int, traj: Trajectory, frame_id: str = "map"):
+    poses = [_t("geometry_msgs/msg/PoseStamped")(header=header(int(s), frame_id), pose=pose_msg(T))
+             for s, T in zip(traj.stamps_ns, traj.poses)]
+    return _t("nav_msgs/msg/Path")(header=header(stamp, frame_id), poses=poses)
+
+
+def trajectory_from_path(msg: Any) -> Trajectory:
+    stamps = np.array([stamp_ns(p.header.stamp) for p in msg.poses], dtype=np.int64)
+    poses = np.array([T_from_pose_msg(p.pose) for p in msg.poses]).reshape(-1, 4, 4)
+    return Trajectory(stamps, poses)
+
+
+def pose_array_msg(stamp: int, poses: list[np.ndarray], frame_id: str = "map"):
+    return _t("geometry_msgs/msg/PoseArray")(header=header(stamp, frame_id), poses=[pose_msg(T) for T in poses])
+
+
+def clock_msg(stamp: int):
+    return _t("rosgraph_msgs/msg/Clock")(clock=time_msg(stamp))
