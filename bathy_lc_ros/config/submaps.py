@@ -1,0 +1,17 @@
+"""Submap builder settings (paper: 100 m radius cylinders of 8192 points)."""
+from dataclasses import dataclass
+
+from .base import param
+
+
+@dataclass(frozen=True)
+class SubmapConfig:
+    spacing_m: float = param(50.0, min=1.0, help="start a new submap every this many metres of DR travel")
+    radius_m: float = param(100.0, min=1.0, help="cylinder radius (xy) around the centre ping's vehicle position")
+    window_m: float = param(100.0, min=0.0, help="pings within this DR travel before/after the centre ping contribute")
+    num_points: int = param(8192, min=16, help="points per submap after downsampling (paper: 8192)")
+    presample_points: int = param(16384, min=16, help="random subsample before farthest-point sampling "
+                                  "(paper code: 30000; 16384 halves the FPS cost)")
+    min_points: int = param(8192, min=1, help="fewer raw points than this within the cylinder -> no submap (logged)")
+    seed: int = param(0, min=0, help="seed of the random subsampling")
+    fps: bool = param(True, help="farthest-point sampling after the random subsample (False: random only)")

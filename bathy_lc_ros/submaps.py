@@ -1,0 +1,141 @@
+"""Streaming cylindrical submap builder (ROS-free): pings + DR poses -> submaps.
+
+A submap is centred on a ping every ``spacing_m`` of DR travel. It holds every beam return within
+``radius_m`` (xy) of the centre ping's vehicle position, from pings within ``window_m`` of DR travel before
+and after the centre ping, downsampled (random, then farthest-point) to ``num_points`` and expressed in the
+submap frame = DR pose of base_link at the centre ping.
+"""
+from __future__ import annotations
+
+import logging
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import geometry as geo
+from .config.submaps import SubmapConfig
+from .types import Submap
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class _BufferedPing:
+    stamp_ns: int
+    travelled_m: float
+    T_odom_base: np.ndarray
+    points_odom: np.ndarray  # (B, 3) float64
+
+
+def farthest_point_sample(points: np.ndarray, n: int) -> np.ndarray:
+    """Indices of ``n`` farthest-point samples of (N, 3) ``points``, starting at index 0 (open3d, C++)."""
+    import open3d as o3d  # local: heavy import
+
+    if n >= len(points):
+        return np.arange(len(points))
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
+    sampled = np.asarray(pc.farthest_point_down_sample(n).points)
+    # Map back to indices (FPS returns a subset of the input points, in sampling order).
+    from scipy.spatial import cKDTree
+    _, idx = cKDTree(points).query(sampled)
+    return idx
+
+
+def downsample(points: np.ndarray, cfg: SubmapConfig, rng: np.random.Generator) -> np.ndarray:
+    """Random subsample to ``presample_points`` then FPS to ``num_points``: (N, 3) -> (num_points, 3)."""
+    if len(points) > cfg.presample_points:
+        points = points[np.sort(rng.choice(len(points), cfg.presample_points, replace=False))]
+    if len(points) > cfg.num_points:
+        if cfg.fps:
+            points = points[farthest_point_sample(points, cfg.num_points)]
+        else:
+            points = points[np.sort(rng.choice(len(points), cfg.num_points, replace=False))]
+    return points
+
+
+class SubmapBuilder:
+    """``add_ping(stamp, points_sonar, T_odom_base) -> Submap | None``; call ``flush()`` at the end.
+
+    If two submaps complete on the same ping (a data gap), the second is returned by the next call:
+    nothing is dropped. Pings are georeferenced with ``T_odom_base @ T_base_sonar`` unless already in odom.
+    """
+
+    def __init__(self, cfg: SubmapConfig | None = None, T_base_sonar: np.ndarray | None = None):
+        self.cfg = cfg or SubmapConfig()
+        self.T_base_sonar = np.eye(4) if T_base_sonar is None else np.asarray(T_base_sonar, dtype=float)
+        if not geo.is_rigid(self.T_base_sonar, tol=1e-4):
+            raise ValueError("T_base_sonar must be a finite rigid 4x4 transform")
+        self._pings: deque[_BufferedPing] = deque()
+        self._pending_centres: deque[_BufferedPing] = deque()
+        self._ready: deque[Submap] = deque()
+        self._travelled = 0.0
+        self._next_centre_at = 0.0
+        self._last_pos: np.ndarray | None = None
+        self._last_stamp: int | None = None
+        self._next_id = 0
+        self.skipped: list[tuple[int, int]] = []  # (centre stamp, raw point count) of rejected centres
+        self.pings_seen = 0
+
+    def add_ping(self, stamp_ns: int, points: np.ndarray, T_odom_base: np.ndarray,
+                 georeferenced: bool = False) -> Submap | None:
+        points = np.asarray(points, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError(f"ping at {stamp_ns} ns: points must be (B, 3), got {points.shape}")
+        if not geo.is_rigid(T_odom_base, tol=1e-4):
+            raise ValueError(f"ping at {stamp_ns} ns: DR pose is not a finite rigid transform")
+        if self._last_stamp is not None and stamp_ns <= self._last_stamp:
+            raise ValueError(f"ping at {stamp_ns} ns is not after the previous ping ({self._last_stamp} ns)")
+        points = points[np.all(np.isfinite(points), axis=1)]
+        T_odom_sonar = np.asarray(T_odom_base) if georeferenced else np.asarray(T_odom_base) @ self.T_base_sonar
+        pos = np.asarray(T_odom_base)[:3, 3]
+        if self._last_pos is not None:
+            self._travelled += float(np.linalg.norm(pos - self._last_pos))
+        self._last_pos, self._last_stamp = pos.copy(), int(stamp_ns)
+        self.pings_seen += 1
+        ping = _BufferedPing(int(stamp_ns), self._travelled, np.asarray(T_odom_base, dtype=float).copy(),
+                             points if georeferenced else geo.transform_points(T_odom_sonar, points))
+        self._pings.append(ping)
+        if self._travelled >= self._next_centre_at:
+            self._pending_centres.append(ping)
+            self._next_centre_at = self._travelled + self.cfg.spacing_m
+        while self._pending_centres and self._travelled - self._pending_centres[0].travelled_m > self.cfg.window_m:
+            self._emit(self._pending_centres.popleft())
+        self._trim()
+        return self._ready.popleft() if self._ready else None
+
+    def flush(self) -> list[Submap]:
+        """End of data: build the pending centres with the pings available and return all ready submaps."""
+        while self._pending_centres:
+            self._emit(self._pending_centres.popleft())
+        out = list(self._ready)
+        self._ready.clear()
+        return out
+
+    def _trim(self) -> None:
+        oldest_needed = (self._pending_centres[0].travelled_m if self._pending_centres else self._travelled)
+        while self._pings and self._pings[0].travelled_m < oldest_needed - self.cfg.window_m:
+            self._pings.popleft()
+
+    def _emit(self, centre: _BufferedPing) -> None:
+        lo, hi = centre.travelled_m - self.cfg.window_m, centre.travelled_m + self.cfg.window_m
+        members = [p for p in self._pings if lo <= p.travelled_m <= hi and len(p.points_odom)]
+        if not members:
+            self.skipped.append((centre.stamp_ns, 0))
+            return
+        pts = np.concatenate([p.points_odom for p in members])
+        c_xy = centre.T_odom_base[:2, 3]
+        pts = pts[np.sum((pts[:, :2] - c_xy) ** 2, axis=1) <= self.cfg.radius_m ** 2]
+        if len(pts) < self.cfg.min_points:
+            log.info("no submap at %d ns: %d points within %.0f m (< min_points %d)", centre.stamp_ns, len(pts),
+                     self.cfg.radius_m, self.cfg.min_points)
+            self.skipped.append((centre.stamp_ns, len(pts)))
+            return
+        rng = np.random.default_rng([self.cfg.seed, centre.stamp_ns % (2**63)])
+        pts = downsample(pts, self.cfg, rng)
+        T_odom_submap = centre.T_odom_base
+        pts_submap = geo.transform_points(geo.inv(T_odom_submap), pts).astype(np.float32)
+        self._ready.append(Submap(id=self._next_id, stamp_ns=centre.stamp_ns, T_odom_submap=T_odom_submap.copy(),
+                                  first_ping_stamp_ns=members[0].stamp_ns, last_ping_stamp_ns=members[-1].stamp_ns,
+                                  points=pts_submap, travelled_m=centre.travelled_m))
+        self._next_id += 1

@@ -1,0 +1,94 @@
+"""Submap builder geometry against a hand-made survey (straight line over a known seabed) and a DR buffer."""
+import numpy as np
+import pytest
+
+from bathy_lc_ros import geometry as geo
+from bathy_lc_ros.config.submaps import SubmapConfig
+from bathy_lc_ros.odometry import OdometryBuffer
+from bathy_lc_ros.submaps import SubmapBuilder
+
+
+def seabed(x, y):
+    return -300.0 + 5.0 * np.sin(x / 40.0) + 3.0 * np.cos(y / 25.0)
+
+
+def straight_survey(n_pings=400, speed=2.0, yaw=0.6, beams=200, half_swath=80.0):
+    """Vehicle at 50 m altitude heading `yaw`, one ping per second; beams hit the seabed exactly."""
+    d = np.array([np.cos(yaw), np.sin(yaw)])
+    left = np.array([-d[1], d[0]])
+    T_base_sonar = geo.make_T(geo.rpy_to_R(np.pi, 0, 0), [1.0, 0.0, -0.5])  # sonar z down
+    for k in range(n_pings):
+        xy = d * speed * k
+        T_odom_base = geo.make_T(geo.rot_z(yaw), [xy[0], xy[1], seabed(*xy) + 50.0])
+        across = np.linspace(-half_swath, half_swath, beams)
+        pxy = xy[None] + across[:, None] * left[None]
+        world = np.column_stack([pxy, seabed(pxy[:, 0], pxy[:, 1])])
+        sonar = geo.transform_points(geo.inv(T_odom_base @ T_base_sonar), world)
+        yield k * 10**9, sonar, T_odom_base, T_base_sonar
+
+
+def build(cfg, **kw):
+    builder, out = None, []
+    for stamp, pts, T, T_bs in straight_survey(**kw):
+        builder = builder or SubmapBuilder(cfg, T_base_sonar=T_bs)
+        sm = builder.add_ping(stamp, pts, T)
+        out += [sm] if sm is not None else []
+    return builder, out + builder.flush()
+
+
+def test_submap_geometry_radius_count_and_frame():
+    cfg = SubmapConfig(spacing_m=100.0, num_points=2048, presample_points=6000, min_points=2048)
+    builder, submaps = build(cfg)
+    # 800 m of travel, a centre every 100 m: centres at 0, 100, ..., 700 (the first lacks its back half).
+    assert [s.id for s in submaps] == list(range(len(submaps)))
+    assert len(submaps) == 8
+    for sm in submaps:
+        assert sm.points.shape == (2048, 3) and sm.points.dtype == np.float32
+        world = geo.transform_points(sm.T_odom_submap, sm.points.astype(float))
+        r = np.linalg.norm(world[:, :2] - sm.T_odom_submap[:2, 3], axis=1)
+        assert r.max() <= 100.0 + 1e-3
+        # points expressed in the submap frame lie on the true seabed once mapped back
+        np.testing.assert_allclose(world[:, 2], seabed(world[:, 0], world[:, 1]), atol=1e-3)
+        assert sm.first_ping_stamp_ns <= sm.stamp_ns <= sm.last_ping_stamp_ns
+        assert (sm.last_ping_stamp_ns - sm.stamp_ns) / 1e9 <= 100.0 / 2.0 + 1.0  # window 100 m at 2 m/s
+    assert np.diff([s.stamp_ns for s in submaps]).min() == 50 * 10**9  # 100 m at 2 m/s
+    # an interior submap covers a full disc: its points reach close to the radius in all directions
+    mid = submaps[3]
+    ang = np.arctan2(mid.points[:, 1], mid.points[:, 0])
+    assert np.histogram(ang, bins=8, range=(-np.pi, np.pi))[0].min() > 50
+    assert builder.pings_seen == 400
+
+
+def test_too_few_points_gives_no_submap_and_is_recorded(caplog):
+    cfg = SubmapConfig(spacing_m=100.0, num_points=512, presample_points=1000, min_points=50_000)
+    with caplog.at_level("INFO"):
+        builder, submaps = build(cfg, n_pings=120)
+    assert submaps == [] and len(builder.skipped) >= 2
+    assert "min_points" in caplog.text
+
+
+def test_bad_pings_are_rejected_with_clear_errors():
+    b = SubmapBuilder(SubmapConfig())
+    b.add_ping(10, np.zeros((5, 3)), np.eye(4))
+    with pytest.raises(ValueError, match="not after the previous ping"):
+        b.add_ping(10, np.zeros((5, 3)), np.eye(4))
+    with pytest.raises(ValueError, match=r"\(B, 3\)"):
+        b.add_ping(20, np.zeros((5, 2)), np.eye(4))
+    with pytest.raises(ValueError, match="rigid"):
+        b.add_ping(30, np.zeros((5, 3)), np.full((4, 4), np.nan))
+
+
+def test_odometry_buffer_interpolates_and_tolerates_disorder():
+    buf = OdometryBuffer(max_gap_ns=10**9)
+    T0 = geo.make_T(geo.rot_z(0.0), [0, 0, -100])
+    T1 = geo.make_T(geo.rot_z(0.2), [2, 0, -100])
+    buf.add(10**9, T1)
+    buf.add(0, T0)  # arrives late
+    mid = buf.pose_at(5 * 10**8)
+    np.testing.assert_allclose(mid[:3, 3], [1, 0, -100])
+    assert geo.R_to_rpy(mid[:3, :3])[2] == pytest.approx(0.1)
+    assert buf.pose_at(2 * 10**9) is None and buf.pose_at(-1) is None
+    buf.add(5 * 10**9, T1)
+    assert buf.pose_at(3 * 10**9) is None  # inside a 4 s gap > max_gap
+    with pytest.raises(ValueError, match="rigid"):
+        buf.add(6 * 10**9, np.zeros((4, 4)))
