@@ -114,7 +114,7 @@ class PoseGraph:
             sig = np.r_[np.full(3, np.radians(c.prior_sigma_rot_deg)), np.full(3, c.prior_sigma_trans_m)]
             new_graph.add(gtsam.PriorFactorPose3(_key(submap_id), _pose3(T_odom_submap),
                                                  gtsam.noiseModel.Diagonal.Sigmas(sig)))
-            T_map_submap0 = T_odom_submap
+            T_map_submap_init = T_odom_submap
         else:
             prev = self._nodes[-1]
             if submap_id <= prev.id or stamp_ns <= prev.stamp_ns:
@@ -131,8 +131,8 @@ class PoseGraph:
             new_graph.add(gtsam.BetweenFactorPose3(_key(prev.id), _key(submap_id), _pose3(T_prev_cur),
                                                    self._dr_noise(dist)))
             T_map_prev = self._estimate.atPose3(_key(prev.id)).matrix()
-            T_map_submap0 = T_map_prev @ T_prev_cur  # DR through the current correction
-        new_values.insert(_key(submap_id), _pose3(T_map_submap0))
+            T_map_submap_init = T_map_prev @ T_prev_cur  # DR through the current correction
+        new_values.insert(_key(submap_id), _pose3(T_map_submap_init))
         if not self._update(new_graph, new_values):
             raise RuntimeError(f"submap {submap_id}: iSAM2 update failed; the submap was not added")
         self._graph.push_back(new_graph)
@@ -179,8 +179,10 @@ class PoseGraph:
         except ValueError as exc:
             return self._reject(lc, "bad_pose", str(exc))
         cov = np.asarray(lc.covariance, dtype=float)
-        if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
-            return self._reject(lc, "bad_covariance", f"need a finite 6x6 covariance, got shape {cov.shape}")
+        if cov.shape != (6, 6):
+            return self._reject(lc, "bad_covariance", f"need a 6x6 covariance, got shape {cov.shape}")
+        if not np.all(np.isfinite(cov)):
+            return self._reject(lc, "bad_covariance", "covariance has non-finite entries")
         if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12):
             return self._reject(lc, "bad_covariance", "covariance is not symmetric")
         cov = 0.5 * (cov + cov.T)
@@ -206,9 +208,11 @@ class PoseGraph:
     def _update(self, new_graph: gtsam.NonlinearFactorGraph, new_values: gtsam.Values, iterations: int = 1) -> bool:
         """iSAM2 update; on failure rebuild iSAM2 from the stored factors (without the new ones) → False."""
         try:
-            self._isam.update(new_graph, new_values)
-            for _ in range(iterations - 1):
-                self._isam.update()
+            result = self._isam.update(new_graph, new_values)
+            for _ in range(iterations - 1):  # extra GN steps (robust re-weighting) until nothing relinearises
+                if result.getVariablesRelinearized() == 0:
+                    break
+                result = self._isam.update()
             self._estimate = self._isam.calculateEstimate()
             return True
         except RuntimeError as exc:  # gtsam's IndeterminantLinearSystemException surfaces as RuntimeError

@@ -35,12 +35,12 @@ class BackendConfig:
                                help="M-estimator wrapped around loop-closure factors.")
     robust_param: float = param(1.0, min=1e-3, max=100.0,
                                 help="Robust kernel width in whitened (Mahalanobis) units.")
-    relinearize_threshold: float = param(0.001, min=0.0, max=1.0,
-                                         help="iSAM2 relinearisation threshold on the tangent delta (0.001: iSAM2 matches batch LM to <1 mm).")
+    relinearize_threshold: float = param(
+        1e-4, min=0.0, max=1.0, help="iSAM2 relinearisation threshold (tangent delta); 1e-4 keeps it = batch LM.")
     relinearize_skip: int = param(1, min=1, max=100,
                                   help="iSAM2 checks relinearisation every N updates.")
-    iterations_per_closure: int = param(3, min=1, max=50,
-                                        help="iSAM2 update() calls after each accepted closure (convergence).")
+    iterations_per_closure: int = param(20, min=1, max=100,
+                                        help="Max iSAM2 update() calls per closure (stops once nothing relinearises).")
     min_closure_sigma_trans_m: float = param(0.01, min=1e-6, max=10.0,
                                              help="Floor on loop-closure translation sigmas, m.")
     min_closure_sigma_rot_deg: float = param(0.01, min=1e-6, max=10.0,
