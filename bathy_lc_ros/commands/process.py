@@ -1,0 +1,60 @@
+"""`bathy-lc process INPUT_BAG --output OUTPUT_BAG`: the offline pipeline over a mission bag."""
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+NAME = "process"
+HELP = "detect loop closures in a mission bag, optimise the pose graph, write an output bag (+ report)"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("input_bag", type=Path, help="rosbag2 directory (mcap or sqlite3) per the input contract")
+    p.add_argument("--output", type=Path, required=True, help="output bag directory (mcap)")
+    p.add_argument("--config", type=Path, help="PipelineConfig YAML (see launch_scripts/params/default.yaml)")
+    p.add_argument("--weights", type=Path, help="network weights (.safetensors); default: the shipped weights")
+    p.add_argument("--report", type=Path, help="write summary.json, the config and PNG figures here")
+    p.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"), help="output bag storage")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output bag")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def load_pipeline_config(config_path, weights=None):
+    from dataclasses import replace
+
+    from ..config.pipeline import load_pipeline_config as load
+    cfg = load(config_path)
+    if weights is not None:
+        if not Path(weights).is_file():
+            raise FileNotFoundError(f"weights file not found: {weights}")
+        cfg = replace(cfg, embedding=replace(cfg.embedding, weights=str(weights)))
+    return cfg
+
+
+def run(args) -> int:
+    from ..cli import UserError
+    from ..pipeline import OfflinePipeline
+    from ..reporting import print_summary, summary_dict, write_report
+
+    cfg = load_pipeline_config(args.config, args.weights)
+    if not args.input_bag.exists():
+        raise UserError(f"input bag not found: {args.input_bag}")
+    if args.output.resolve() == args.input_bag.resolve():
+        raise UserError("--output must differ from the input bag")
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        result = OfflinePipeline(cfg).run(args.input_bag, args.output, storage=args.storage,
+                                          overwrite=args.overwrite, progress=not args.no_progress)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    summary = summary_dict(result, cfg, args.input_bag, args.output)
+    print_summary(summary)
+    if args.report:
+        write_report(args.report, result, cfg, summary)
+    if result.interrupted:
+        return 130
+    return 0
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt

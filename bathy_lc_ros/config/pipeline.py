@@ -1,0 +1,60 @@
+"""The whole front-end + back-end configuration: one object shared by the CLI, the nodes and the YAML."""
+from dataclasses import dataclass
+
+from .backend import BackendConfig
+from .base import param
+from .detection import DetectionConfig
+from .submaps import SubmapConfig
+from .topics import FramesConfig, TopicsConfig
+
+
+@dataclass(frozen=True)
+class EmbeddingConfig:
+    weights: str = param("", help="safetensors weights file; empty = the shipped default weights")
+    device: str = param("cpu", choices=("cpu", "cuda"), help="torch device for the network")
+    num_threads: int = param(2, min=1, help="torch CPU threads")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    topics: TopicsConfig = param(factory=TopicsConfig)
+    frames: FramesConfig = param(factory=FramesConfig)
+    submaps: SubmapConfig = param(factory=SubmapConfig)
+    embedding: EmbeddingConfig = param(factory=EmbeddingConfig)
+    detection: DetectionConfig = param(factory=DetectionConfig)
+    backend: BackendConfig = param(factory=BackendConfig)
+
+
+def load_pipeline_config(path=None) -> PipelineConfig:
+    """PipelineConfig from YAML: plain sections, or a ROS params file (``/**: ros__parameters: ...``)."""
+    from pathlib import Path
+
+    import yaml
+
+    from .base import ConfigError, from_dict
+    if path is None:
+        return PipelineConfig()
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {path} is not valid YAML: {exc}") from None
+    if isinstance(data, dict) and len(data) == 1:
+        (only,) = data.values()
+        if isinstance(only, dict) and "ros__parameters" in only:
+            data = only["ros__parameters"]
+            data = {k: v for k, v in data.items() if k != "use_sim_time"}
+    return from_dict(PipelineConfig, data)
+
+
+def ros_params_yaml(cfg: PipelineConfig | None = None) -> str:
+    """The ROS 2 parameter file for all nodes (``launch_scripts/params/default.yaml``)."""
+    import yaml
+
+    from .base import to_dict
+    body = {"/**": {"ros__parameters": to_dict(cfg or PipelineConfig())}}
+    head = ("# Parameters of every bathy_lc_ros node (and `bathy-lc process --config`).\n"
+            "# Generated from bathy_lc_ros/config (the one place for defaults): scripts/gen_params.py\n")
+    return head + yaml.safe_dump(body, sort_keys=False)

@@ -1,0 +1,216 @@
+"""Offline runner: mission bag -> submaps -> detection/registration -> iSAM2 -> output bag (+ report data).
+
+The same core classes serve the ROS nodes; this module only glues them and writes results as they appear,
+so an interrupted run still leaves a readable bag with every closure found so far.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .backend import PoseGraph
+from .config.pipeline import PipelineConfig
+from .detection.detector import LoopClosureDetector
+from .io import messages as M
+from .io.bags import BagWriter
+from .io.typestore import LOOP_CLOSURE, SUBMAP
+from .mission_input import InputStats, first_ping_frame, iter_pings, open_mission, read_dr, read_extrinsic
+from .odometry import OdometryBuffer
+from .submaps import SubmapBuilder
+from .types import LoopClosure, Submap, SubmapFeatures, Trajectory
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PipelineResult:
+    submaps: list[Submap] = field(default_factory=list)
+    closures: list[LoopClosure] = field(default_factory=list)  # accepted by the back-end
+    closures_rejected_by_backend: int = 0
+    dr: Trajectory | None = None
+    corrected: Trajectory | None = None
+    submap_poses_map: dict[int, np.ndarray] = field(default_factory=dict)
+    input_stats: InputStats = field(default_factory=InputStats)
+    detector_stats: dict = field(default_factory=dict)
+    backend_stats: dict = field(default_factory=dict)
+    timings_s: dict = field(default_factory=lambda: defaultdict(float))
+    interrupted: bool = False
+    mission_duration_s: float = 0.0
+    wall_time_s: float = 0.0
+
+
+def default_embedder(cfg: PipelineConfig) -> Callable[[Submap], SubmapFeatures]:
+    from .learning.embed import SubmapEmbedder  # torch only when needed
+
+    return SubmapEmbedder(weights_path=cfg.embedding.weights or None, device=cfg.embedding.device,
+                          num_threads=cfg.embedding.num_threads)
+
+
+def decimate(traj: Trajectory, stride_s: float) -> Trajectory:
+    if len(traj) == 0:
+        return traj
+    keep = [0]
+    for i, s in enumerate(traj.stamps_ns[1:], start=1):
+        if s - traj.stamps_ns[keep[-1]] >= stride_s * 1e9:
+            keep.append(i)
+    if keep[-1] != len(traj) - 1:
+        keep.append(len(traj) - 1)
+    return Trajectory(traj.stamps_ns[keep], traj.poses[keep])
+
+
+class OfflinePipeline:
+    """``run(input_bag, output_bag)``: the whole mission, results streamed into the output bag."""
+
+    def __init__(self, cfg: PipelineConfig | None = None, embed: Callable[[Submap], SubmapFeatures] | None = None,
+                 path_stride_s: float = 1.0):
+        self.cfg = cfg or PipelineConfig()
+        self.embed = embed
+        self.path_stride_s = path_stride_s
+
+    def run(self, input_bag: str | Path, output_bag: str | Path | None, *, storage: str = "mcap",
+            overwrite: bool = False, progress: bool = True,
+            on_closure: Callable[[LoopClosure], None] | None = None) -> PipelineResult:
+        cfg, res = self.cfg, PipelineResult()
+        t_start = time.perf_counter()
+        embed = self.embed or default_embedder(cfg)
+        reader = open_mission(input_bag, cfg.topics)
+        writer = BagWriter(output_bag, storage, overwrite=overwrite).open() if output_bag else None
+        try:
+            t0 = time.perf_counter()
+            res.dr = read_dr(reader, cfg.topics, res.input_stats)
+            sonar_frame = first_ping_frame(reader, cfg.topics)
+            georeferenced = sonar_frame == cfg.frames.odom
+            T_base_sonar = read_extrinsic(reader, cfg.topics, cfg.frames, sonar_frame)
+            dr_buf = OdometryBuffer(max_age_ns=2**62, max_gap_ns=10 * 10**9)
+            for s, T in zip(res.dr.stamps_ns, res.dr.poses):
+                dr_buf.add(int(s), T)
+            res.timings_s["read_dr"] += time.perf_counter() - t0
+            builder = SubmapBuilder(cfg.submaps, T_base_sonar=T_base_sonar)
+            detector = LoopClosureDetector(cfg.detection, embed)
+            graph = PoseGraph(cfg.backend)
+            n_pings = reader.message_count(cfg.topics.pings)
+            bar = _progress(n_pings, progress)
+            try:
+                t_read = time.perf_counter()
+                last_stamp = None
+                for ping in iter_pings(reader, cfg.topics, res.input_stats):
+                    bar.update(1)
+                    if last_stamp is not None and ping.stamp_ns <= last_stamp:
+                        res.input_stats.pings_bad += 1
+                        res.input_stats.note(f"{cfg.topics.pings}: ping at {ping.stamp_ns} ns not after the "
+                                             f"previous one; skipped")
+                        continue
+                    T_odom_base = dr_buf.pose_at(ping.stamp_ns)
+                    if T_odom_base is None:
+                        res.input_stats.pings_without_dr += 1
+                        continue
+                    last_stamp = ping.stamp_ns
+                    t1 = time.perf_counter()
+                    res.timings_s["read_pings"] += t1 - t_read
+                    sm = builder.add_ping(ping.stamp_ns, ping.points, T_odom_base, georeferenced=georeferenced)
+                    res.timings_s["submaps"] += time.perf_counter() - t1
+                    if sm is not None:
+                        self._on_submap(sm, detector, graph, writer, res, on_closure, bar)
+                    t_read = time.perf_counter()
+                t1 = time.perf_counter()
+                rest = builder.flush()
+                res.timings_s["submaps"] += time.perf_counter() - t1
+                for sm in rest:
+                    self._on_submap(sm, detector, graph, writer, res, on_closure, bar)
+            except KeyboardInterrupt:
+                res.interrupted = True
+                log.warning("interrupted: writing the results found so far")
+            finally:
+                bar.close()
+            self._finish(graph, detector, writer, res)
+        finally:
+            if writer is not None:
+                writer.close()
+            reader.close()
+        if len(res.dr):
+            res.mission_duration_s = float(res.dr.stamps_ns[-1] - res.dr.stamps_ns[0]) / 1e9
+        res.wall_time_s = time.perf_counter() - t_start
+        return res
+
+    def _on_submap(self, sm, detector, graph, writer, res, on_closure, bar) -> None:
+        t0 = time.perf_counter()
+        graph.add_submap(sm.id, sm.stamp_ns, sm.T_odom_submap, travelled_m=sm.travelled_m)
+        res.timings_s["backend"] += time.perf_counter() - t0
+        res.submaps.append(sm)
+        if writer is not None:
+            writer.write(self.cfg.topics.submaps, sm.stamp_ns, M.submap_msg(sm, self.cfg.frames.odom), SUBMAP)
+        t0 = time.perf_counter()
+        closures = detector.add_submap(sm)
+        res.timings_s["detection"] += time.perf_counter() - t0
+        for lc in closures:
+            t0 = time.perf_counter()
+            ok = graph.add_loop_closure(lc)
+            res.timings_s["backend"] += time.perf_counter() - t0
+            if not ok:
+                res.closures_rejected_by_backend += 1
+                continue
+            res.closures.append(lc)
+            if writer is not None:
+                writer.write(self.cfg.topics.loop_closures, lc.source_stamp_ns,
+                             M.loop_closure_msg(lc, self.cfg.frames.odom), LOOP_CLOSURE)
+            if on_closure is not None:
+                on_closure(lc)
+        bar.set_postfix(submaps=len(res.submaps), closures=len(res.closures))
+
+    def _finish(self, graph, detector, writer, res) -> None:
+        t0 = time.perf_counter()
+        res.submap_poses_map = graph.optimized_poses() if res.submaps else {}
+        res.corrected = graph.corrected_trajectory(res.dr) if res.submaps else res.dr
+        res.timings_s["backend"] += time.perf_counter() - t0
+        res.detector_stats = _as_dict(detector.stats)
+        res.backend_stats = _as_dict(graph.stats)
+        if writer is None or res.corrected is None or len(res.corrected) == 0:
+            return
+        path = decimate(res.corrected, self.path_stride_s)
+        # one pose per submap centre at least: add the optimised submap poses' stamps
+        stamp = int(path.stamps_ns[-1])
+        writer.write(self.cfg.topics.path, stamp, M.path_msg(stamp, _merge_submap_poses(path, res),
+                                                            self.cfg.frames.map), "nav_msgs/msg/Path")
+        ids = sorted(res.submap_poses_map)
+        writer.write(self.cfg.topics.submap_poses, stamp,
+                     M.pose_array_msg(stamp, [res.submap_poses_map[i] for i in ids], self.cfg.frames.map),
+                     "geometry_msgs/msg/PoseArray")
+
+
+def _merge_submap_poses(path: Trajectory, res: PipelineResult) -> Trajectory:
+    by_stamp = {int(s): T for s, T in zip(path.stamps_ns, path.poses)}
+    for sm in res.submaps:
+        if sm.id in res.submap_poses_map:
+            by_stamp[int(sm.stamp_ns)] = res.submap_poses_map[sm.id]
+    stamps = np.array(sorted(by_stamp), dtype=np.int64)
+    return Trajectory(stamps, np.array([by_stamp[int(s)] for s in stamps]))
+
+
+def _as_dict(stats) -> dict:
+    if stats is None:
+        return {}
+    if isinstance(stats, dict):
+        return dict(stats)
+    if hasattr(stats, "_asdict"):
+        return dict(stats._asdict())
+    return dict(vars(stats))
+
+
+class _NullBar:
+    def update(self, n=1): ...
+    def set_postfix(self, **kw): ...
+    def close(self): ...
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return _NullBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="ping", desc="process", dynamic_ncols=True)
