@@ -21,7 +21,9 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     from .config.base import ConfigError
     from .io.bags import BagError
     from .io.pointcloud2 import PointCloud2Error
-    types: list[type[BaseException]] = [UserError, ConfigError, BagError, PointCloud2Error, FileNotFoundError]
+    from .io.cloud_files import CloudFileError
+    types: list[type[BaseException]] = [UserError, ConfigError, BagError, PointCloud2Error, CloudFileError,
+                                        FileNotFoundError]
     try:
         from .learning.weights import WeightsError  # noqa: WPS433 (optional until learning lands)
         types.append(WeightsError)

@@ -63,8 +63,7 @@ class RegistrationConfig:
                          "(chosen by bench/bench_registration.py)")
     max_correspondence_distance_m: float = param(5.0, min=0.0, help="GICP max point-pair distance")
     max_iterations: int = param(50, min=1, help="GICP max iterations")
-    voxel_m: float = param(1.0, min=0.0, help="voxel downsampling before GICP (0 = open3d: none; "
-                           "small_gicp needs > 0)")
+    voxel_m: float = param(1.0, min=0.0, help="voxel downsampling before GICP (0 = none)")
     num_neighbors: int = param(20, min=5, help="neighbours for the per-point covariance")
     num_threads: int = param(1, min=1, help="GICP threads (small_gicp)")
     rotation_epsilon_deg: float = param(0.1, min=0.0, help="convergence: last rotation step below this")

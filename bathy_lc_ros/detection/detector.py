@@ -1,0 +1,211 @@
+"""Loop-closure detector: candidates → matching → coarse (RANSAC + SVD) → GICP → consistency check.
+
+ROS-free and torch-free: the network is injected as ``embed(submap) -> SubmapFeatures`` and is called once
+per submap (the result is cached on ``submap.features``). Everything is computed in submap frames:
+``T_target_source`` maps source-submap points into the target-submap frame; the DR prior is
+inv(T_odom_target) @ T_odom_source.
+"""
+from __future__ import annotations
+
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from ..config.detection import DetectionConfig
+from ..geometry import inv, is_rigid, transform_points
+from ..types import LoopClosure, Submap, SubmapFeatures
+from .candidates import CentreIndex
+from .consistency import consistency_rms
+from .matching import check_features, match_features
+from .registration import coarse_align, gicp_align, rotation_angle_deg
+
+STAGES = ("embed", "candidates", "matching", "coarse", "gicp", "consistency", "total")
+REJECT_REASONS = ("too_few_matches", "not_best", "ransac_failed", "implausible_coarse", "gicp_not_converged",
+                  "too_few_overlap_cells", "no_improvement")
+
+
+@dataclass
+class DetectorStats:
+    """Counters and per-stage wall times (seconds) of a detector."""
+
+    submaps_added: int = 0
+    candidates_tested: int = 0  # candidates whose features were matched
+    candidates_accepted: int = 0  # with >= min_matches
+    closures: int = 0  # loop closures returned
+    rejected: Counter = field(default_factory=Counter)  # reason (REJECT_REASONS) → count
+    time_s: dict = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))  # totals
+    last_time_s: dict = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))  # last add_submap
+
+    def _add(self, stage: str, dt: float) -> None:
+        self.time_s[stage] += dt
+        self.last_time_s[stage] += dt
+
+
+class CandidateOutcome(NamedTuple):
+    """What happened to one candidate during the last ``add_submap`` (for evaluation and debugging)."""
+
+    target_id: int
+    num_matches: int
+    status: str  # 'closure' or a REJECT_REASONS entry
+    consistency_rms_before: float = float("nan")
+    consistency_rms_after: float = float("nan")
+
+
+class LoopClosureDetector:
+    """Streams submaps in; returns the loop closures each new submap (source) makes with earlier ones (target)."""
+
+    def __init__(self, config: DetectionConfig, embed: Callable[[Submap], SubmapFeatures]):
+        self.config = config
+        self.embed = embed
+        self.stats = DetectorStats()
+        self.last_outcomes: list[CandidateOutcome] = []
+        self._submaps: dict[int, Submap] = {}
+        self._index = CentreIndex(config.candidates.grid_cell_m)
+        self._recent: deque[int] = deque(maxlen=max(config.candidates.exclude_last_k, 1))
+        self._min_travelled = float("inf")
+
+    def __len__(self) -> int:
+        return len(self._submaps)
+
+    def submap(self, submap_id: int) -> Submap:
+        return self._submaps[submap_id]
+
+    # ------------------------------------------------------------------ stages
+    def _features(self, s: Submap) -> SubmapFeatures:
+        if s.features is None:
+            s.features = self.embed(s)
+            if not isinstance(s.features, SubmapFeatures):
+                s.features = SubmapFeatures(*s.features)
+        check_features(s.features, f"submap {s.id} features")
+        return s.features
+
+    def candidates(self, s: Submap) -> list[int]:
+        """Earlier submaps within the DR-drift-grown xy radius, minus the temporally adjacent ones."""
+        c = self.config.candidates
+        if not self._submaps:
+            return []
+
+        def grow(travel: float) -> float:
+            return min(c.search_radius_max_m, c.search_radius_base_m + c.search_radius_growth_per_m * max(travel, 0.0))
+
+        xy = s.T_odom_submap[:2, 3]
+        excluded = set(self._recent) if c.exclude_last_k > 0 else set()
+        out = []
+        for tid in self._index.query(xy, grow(s.travelled_m - self._min_travelled), excluded):
+            t = self._submaps[tid]
+            travel = s.travelled_m - t.travelled_m
+            if travel < c.exclude_travel_m:
+                continue
+            if np.hypot(*(t.T_odom_submap[:2, 3] - xy)) <= grow(travel):
+                out.append(tid)
+        return out
+
+    def _register(self, s: Submap, t: Submap, m, n_matches: int, out: list[LoopClosure]) -> None:
+        cfg, st = self.config, self.stats
+        T_prior = inv(t.T_odom_submap) @ s.T_odom_submap
+        t0 = time.perf_counter()
+        rng = np.random.default_rng([cfg.seed, s.id & 0xFFFFFFFF, t.id & 0xFFFFFFFF])
+        coarse = coarse_align(s.features.keypoints[m.source_idx], t.features.keypoints[m.target_idx],
+                              cfg.registration, rng)
+        st._add("coarse", time.perf_counter() - t0)
+        if coarse.T_target_source is None:
+            return self._reject(t.id, n_matches, "ransac_failed")
+        if rotation_angle_deg(coarse.T_target_source, T_prior) > cfg.registration.max_rotation_from_prior_deg:
+            return self._reject(t.id, n_matches, "implausible_coarse")
+        t0 = time.perf_counter()
+        Ps, Pt = np.asarray(s.points, dtype=float), np.asarray(t.points, dtype=float)
+        reg = gicp_align(Ps, Pt, coarse.T_target_source, cfg.registration)
+        st._add("gicp", time.perf_counter() - t0)
+        if not reg.converged:
+            return self._reject(t.id, n_matches, "gicp_not_converged")
+        t0 = time.perf_counter()
+        cc = cfg.consistency
+        A = transform_points(t.T_odom_submap, Pt)  # common frame: the target's, odom-aligned (z up)
+        before = consistency_rms(A, transform_points(s.T_odom_submap, Ps), cc.cell_m, cc.min_points_per_cell)
+        after = consistency_rms(A, transform_points(t.T_odom_submap @ reg.T_target_source, Ps), cc.cell_m,
+                                cc.min_points_per_cell)
+        st._add("consistency", time.perf_counter() - t0)
+        rms = (before.rms, after.rms)
+        if after.num_cells < cc.min_overlap_cells:
+            return self._reject(t.id, n_matches, "too_few_overlap_cells", *rms)
+        # A DR overlap too small to measure cannot be improved upon: compare against +inf.
+        ref = before.rms if before.num_cells >= cc.min_overlap_cells else float("inf")
+        if cc.require_improvement and not after.rms < ref:
+            return self._reject(t.id, n_matches, "no_improvement", *rms)
+        out.append(LoopClosure(
+            source_id=s.id, target_id=t.id, source_stamp_ns=s.stamp_ns, target_stamp_ns=t.stamp_ns,
+            T_target_source=reg.T_target_source, covariance=reg.covariance, num_matches=n_matches,
+            consistency_rms_before=before.rms, consistency_rms_after=after.rms,
+            T_target_source_coarse=coarse.T_target_source))
+        st.closures += 1
+        self.last_outcomes.append(CandidateOutcome(t.id, n_matches, "closure", *rms))
+
+    def _reject(self, target_id: int, n: int, reason: str, before: float = float("nan"),
+                after: float = float("nan")) -> None:
+        self.stats.rejected[reason] += 1
+        self.last_outcomes.append(CandidateOutcome(target_id, n, reason, before, after))
+
+    # ------------------------------------------------------------------ API
+    def add_submap(self, submap: Submap) -> list[LoopClosure]:
+        """Embed (once), test against earlier submaps, index it; → the accepted loop closures (source = it)."""
+        _check_submap(submap)
+        if submap.id in self._submaps:
+            raise ValueError(f"submap id {submap.id} was already added")
+        cfg, st = self.config, self.stats
+        st.last_time_s = dict.fromkeys(STAGES, 0.0)
+        self.last_outcomes = []
+        t_start = time.perf_counter()
+        t0 = time.perf_counter()
+        fs = self._features(submap)
+        st._add("embed", time.perf_counter() - t0)
+
+        t0 = time.perf_counter()
+        cand = self.candidates(submap)
+        st._add("candidates", time.perf_counter() - t0)
+
+        t0 = time.perf_counter()
+        mc = cfg.matching
+        accepted = []
+        for tid in cand:
+            t = self._submaps[tid]
+            m = match_features(fs, t.features, submap.T_odom_submap, t.T_odom_submap, mc.weight_quantile,
+                               mc.descriptor_threshold, mc.depth_gate_m, mc.cross_check)
+            st.candidates_tested += 1
+            if m.num_matches >= mc.min_matches:
+                accepted.append((m.num_matches, tid, m))
+            else:
+                self._reject(tid, m.num_matches, "too_few_matches")
+        st.candidates_accepted += len(accepted)
+        accepted.sort(key=lambda a: (-a[0], a[1]))
+        if not mc.keep_multiple:
+            for n, tid, _ in accepted[1:]:
+                self._reject(tid, n, "not_best")
+            accepted = accepted[:1]
+        st._add("matching", time.perf_counter() - t0)
+
+        closures: list[LoopClosure] = []
+        for n, tid, m in accepted:
+            self._register(submap, self._submaps[tid], m, n, closures)
+
+        self._submaps[submap.id] = submap
+        self._index.add(submap.id, submap.T_odom_submap[:2, 3])
+        self._recent.append(submap.id)
+        self._min_travelled = min(self._min_travelled, submap.travelled_m)
+        st.submaps_added += 1
+        st._add("total", time.perf_counter() - t_start)
+        return closures
+
+
+def _check_submap(s: Submap) -> None:
+    P = np.asarray(s.points)
+    if P.ndim != 2 or P.shape[1] != 3 or len(P) < 10:
+        raise ValueError(f"submap {s.id}: points must be (N >= 10, 3), got {P.shape}")
+    if not np.all(np.isfinite(P)):
+        raise ValueError(f"submap {s.id}: points contain NaN or inf")
+    if not is_rigid(s.T_odom_submap, tol=1e-4):
+        raise ValueError(f"submap {s.id}: T_odom_submap is not a finite rigid (4, 4) transform")
+    if not np.isfinite(s.travelled_m):
+        raise ValueError(f"submap {s.id}: travelled_m is not finite")

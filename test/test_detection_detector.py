@@ -1,0 +1,211 @@
+"""Candidate index (vs brute force, flat cost) and the end-to-end detector with a fake embedding."""
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+from test_detection_registration import disc_points, seabed
+
+from bathy_lc_ros.config.detection import CandidateConfig, DetectionConfig
+from bathy_lc_ros.detection.candidates import CentreIndex, brute_force_query
+from bathy_lc_ros.detection.detector import LoopClosureDetector
+from bathy_lc_ros.geometry import inv, make_T, pose_error, rot_z, rpy_to_R, transform_points
+from bathy_lc_ros.types import Submap, SubmapFeatures
+
+# ---------------------------------------------------------------- candidate index
+
+
+def survey_centres(n: int, rng) -> np.ndarray:
+    """Lawnmower-like submap centres at constant density (50 m along track, 200 m line spacing)."""
+    per_line = max(int(np.sqrt(n * 4)), 1)
+    k = np.arange(n)
+    xy = np.c_[(k % per_line) * 50.0, (k // per_line) * 200.0]
+    return xy + rng.normal(0, 5.0, xy.shape)
+
+
+def test_index_matches_brute_force():
+    rng = np.random.default_rng(0)
+    xy = survey_centres(2000, rng)
+    idx = CentreIndex(100.0)
+    for i, c in enumerate(xy):
+        idx.add(i, c)
+    assert len(idx) == 2000 and 5 in idx
+    for _ in range(50):
+        q, r = rng.uniform(xy.min(0) - 200, xy.max(0) + 200), rng.uniform(0, 400)
+        exclude = set(rng.choice(2000, 100).tolist())
+        assert idx.query(q, r, exclude) == brute_force_query(range(2000), xy, q, r, exclude)
+    assert idx.query(xy[0], 1e7) == list(range(2000))  # huge radius: the occupied-cell scan path
+    with pytest.raises(ValueError):
+        idx.add(3, (0.0, 0.0))
+    with pytest.raises(ValueError):
+        idx.query((np.nan, 0.0), 10.0)
+
+
+def test_index_query_cost_is_flat():
+    rng = np.random.default_rng(1)
+
+    def per_query(n):
+        xy = survey_centres(n, rng)
+        idx = CentreIndex(100.0)
+        for i, c in enumerate(xy):
+            idx.add(i, c)
+        qs = xy[rng.choice(n, 200)]
+        t0 = time.perf_counter()
+        hits = sum(len(idx.query(q, 300.0)) for q in qs)
+        return (time.perf_counter() - t0) / len(qs), hits / len(qs)
+
+    per_query(500)  # warm-up
+    t1k, h1k = min(per_query(1000) for _ in range(3))
+    t10k, h10k = min(per_query(10000) for _ in range(3))
+    assert t10k < 3.0 * t1k, (t1k, t10k)
+    assert 0.5 < h10k / h1k < 2.0  # same local density: same work per query
+
+
+# ---------------------------------------------------------------- fake mission + embedding
+
+LATTICE_M, W = 8.0, 32
+
+
+def lattice_code(ij: np.ndarray, salt: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 2) int world-lattice cells → deterministic unit descriptors (K, W) and weights (K,) per place."""
+    desc, w = np.empty((len(ij), W)), np.empty(len(ij))
+    for k, (i, j) in enumerate(ij):
+        r = np.random.default_rng([int(i) & 0xFFFF, int(j) & 0xFFFF, salt])
+        v = r.normal(size=W)
+        desc[k], w[k] = v / np.linalg.norm(v), r.uniform()
+    return desc, w
+
+
+class World:
+    """Synthetic seabed + true submap poses; ``embed`` peeks at the truth to emit place-derived descriptors."""
+
+    def __init__(self, seed=0):
+        self.f = seabed(seed)
+        self.rng = np.random.default_rng(seed + 7)
+        self.T_world = {}
+        self.embed_calls = []
+
+    def submap(self, sid, centre_xy, yaw, travelled, T_drift=np.eye(4), n=8192):
+        T_w = make_T(rpy_to_R(0.01, -0.01, yaw), [centre_xy[0], centre_xy[1], -20.0])
+        self.T_world[sid] = T_w
+        P = transform_points(inv(T_w), disc_points(self.f, centre_xy, self.rng, n))
+        return Submap(id=sid, stamp_ns=sid * 10**9, T_odom_submap=T_drift @ T_w, first_ping_stamp_ns=sid * 10**9,
+                      last_ping_stamp_ns=sid * 10**9 + 1, points=P.astype(np.float32), travelled_m=travelled)
+
+    def embed(self, s: Submap) -> SubmapFeatures:
+        self.embed_calls.append(s.id)
+        T_w = self.T_world[s.id]
+        c = T_w[:2, 3]
+        r = int(73 / LATTICE_M) + 1
+        ij = np.stack(np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1)), -1).reshape(-1, 2)
+        ij = ij + np.floor(c / LATTICE_M).astype(int)
+        xy = ij * LATTICE_M
+        ij = ij[np.hypot(*(xy - c).T) < 73.0]
+        xy = ij * LATTICE_M + self.rng.normal(0, 0.3, (len(ij), 2))  # keypoint position jitter
+        kp = transform_points(inv(T_w), np.c_[xy, self.f(xy[:, 0], xy[:, 1])])
+        desc, w = lattice_code(ij)
+        desc = desc + self.rng.normal(0, 0.004, desc.shape)
+        desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+        # a few distractors with random descriptors
+        kd = self.rng.normal(size=(20, W))
+        kp = np.r_[kp, transform_points(inv(T_w), np.c_[c + self.rng.uniform(-50, 50, (20, 2)), np.full(20, -60.0)])]
+        return SubmapFeatures(kp.astype(np.float32), np.r_[w, self.rng.uniform(size=20)].astype(np.float32),
+                              np.r_[desc, kd / np.linalg.norm(kd, axis=1, keepdims=True)].astype(np.float32))
+
+
+def drift(dx, dy, dyaw_deg, about_xy):
+    """A DR error: yaw about a point plus a translation (odom ← world)."""
+    p = make_T(t=[about_xy[0], about_xy[1], 0.0])
+    return make_T(t=[dx, dy, 0.0]) @ p @ make_T(rot_z(np.radians(dyaw_deg))) @ inv(p)
+
+
+def run_mission(cfg=None, seed=0, drift_about=(40.0, 10.0)):
+    """target 0 at the origin, 11 fillers far away, then a DR-drifted revisit (12) and a false revisit (13):
+    DR puts 13 near the origin but it truly lies 600 m away. The revisit's DR error is 3.6 m + 1.5 deg yaw
+    about ``drift_about`` (its own centre by default; far away → a large translation error too)."""
+    world = World(seed)
+    det = LoopClosureDetector(cfg or DetectionConfig(), world.embed)
+    out = {}
+    out[0] = det.add_submap(world.submap(0, (0.0, 0.0), 0.3, 0.0))
+    for k in range(1, 12):
+        out[k] = det.add_submap(world.submap(k, (400.0 + 60 * k, 0.0), 0.0, 200.0 * k))
+    D = drift(3.0, -2.0, 1.5, drift_about)
+    out[12] = det.add_submap(world.submap(12, (40.0, 10.0), 1.2, 2600.0, T_drift=D))
+    D13 = make_T(t=[-580.0, -590.0, 0.0])
+    out[13] = det.add_submap(world.submap(13, (600.0, 600.0), 2.0, 2800.0, T_drift=D13))
+    return world, det, out
+
+
+@pytest.fixture(scope="module", params=[(40.0, 10.0), (1000.0, 0.0)], ids=["drift_4m", "drift_27m"])
+def mission(request):
+    return run_mission(drift_about=request.param)
+
+
+def test_detector_recovers_revisit(mission):
+    world, det, out = mission
+    assert all(out[k] == [] for k in range(12))
+    (lc,) = out[12]
+    assert (lc.source_id, lc.target_id) == (12, 0)
+    T_true = inv(world.T_world[0]) @ world.T_world[12]
+    T_prior = inv(det.submap(0).T_odom_submap) @ det.submap(12).T_odom_submap
+    assert pose_error(T_prior, T_true)[0] > 3.0  # the DR error is real...
+    dt, dr = pose_error(lc.T_target_source, T_true)
+    assert dt < 1.0 and dr < 1.0, (dt, dr)  # ...and registration removes it
+    dtc, drc = pose_error(lc.T_target_source_coarse, T_true)
+    assert dtc < 3.0 and drc < 3.0
+    assert lc.num_matches >= 3 and lc.consistency_rms_after < lc.consistency_rms_before
+    assert lc.source_stamp_ns == 12 * 10**9 and lc.target_stamp_ns == 0
+    C = lc.covariance
+    assert C.shape == (6, 6) and np.allclose(C, C.T) and np.all(np.linalg.eigvalsh(C) > 0)
+
+
+def test_false_revisit_yields_no_closure(mission):
+    world, det, out = mission
+    assert out[13] == []
+    assert [o.target_id for o in det.last_outcomes] == [0]  # it was a candidate (DR overlap)...
+    assert det.last_outcomes[0].status == "too_few_matches"  # ...with no descriptor support
+
+
+def test_embed_once_and_stats(mission):
+    world, det, _ = mission
+    assert sorted(world.embed_calls) == list(range(14))  # each submap embedded exactly once
+    st = det.stats
+    assert st.submaps_added == 14 and st.closures == 1
+    assert st.candidates_tested == 2 and st.candidates_accepted == 1
+    assert st.rejected["too_few_matches"] == 1
+    assert all(v >= 0 for v in st.time_s.values()) and st.time_s["gicp"] > 0
+
+
+def test_temporal_exclusion_and_determinism():
+    world = World(3)
+    base = DetectionConfig()
+    det = LoopClosureDetector(base, world.embed)
+    det.add_submap(world.submap(0, (0.0, 0.0), 0.0, 0.0))
+    # close in travel (< exclude_travel_m) and among the last K: never a candidate
+    s1 = world.submap(1, (30.0, 0.0), 0.0, 100.0)
+    assert det.candidates(s1) == []
+    cfg = dataclasses.replace(base, candidates=CandidateConfig(exclude_last_k=0, exclude_travel_m=0.0))
+    det2 = LoopClosureDetector(cfg, world.embed)
+    det2.add_submap(det.submap(0))  # features cached: not re-embedded
+    assert world.embed_calls == [0]
+    assert det2.candidates(s1) == [0]
+    a = det2.add_submap(s1)
+    det3 = LoopClosureDetector(cfg, world.embed)
+    det3.add_submap(det.submap(0))
+    b = det3.add_submap(s1)
+    assert len(a) == len(b) == 1 and np.array_equal(a[0].T_target_source, b[0].T_target_source)
+    with pytest.raises(ValueError):
+        det3.add_submap(s1)  # same id twice
+
+
+def test_submap_validation():
+    world = World(4)
+    det = LoopClosureDetector(DetectionConfig(), world.embed)
+    s = world.submap(0, (0.0, 0.0), 0.0, 0.0, n=100)
+    s.points[3, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        det.add_submap(s)
+    s = world.submap(1, (0.0, 0.0), 0.0, 0.0, n=100)
+    s.T_odom_submap = s.T_odom_submap * 2.0
+    with pytest.raises(ValueError, match="rigid"):
+        det.add_submap(s)
