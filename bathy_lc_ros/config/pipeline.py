@@ -12,7 +12,7 @@ from .topics import FramesConfig, TopicsConfig
 class EmbeddingConfig:
     weights: str = param("", help="safetensors weights file; empty = the shipped default weights")
     device: str = param("cpu", choices=("cpu", "cuda"), help="torch device for the network")
-    num_threads: int = param(2, min=1, help="torch CPU threads")
+    num_threads: int = param(1, min=1, help="torch CPU threads (1 is fastest on a loaded 2-core machine: FPS is a serial loop)")
 
 
 @dataclass(frozen=True)
