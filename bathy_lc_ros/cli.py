@@ -10,7 +10,7 @@ import importlib
 import logging
 import sys
 
-COMMANDS = ["simulate", "process", "match", "train", "make_dataset", "evaluate", "replay", "live"]
+COMMANDS = ["simulate", "process", "match", "train", "evaluate", "replay", "live"]
 
 
 class UserError(Exception):
