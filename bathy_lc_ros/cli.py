@@ -65,5 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # `python -m bathy_lc_ros.cli`: use the package's module, not __main__'s copy
+    from bathy_lc_ros.cli import main as _main
+
+    sys.exit(_main())

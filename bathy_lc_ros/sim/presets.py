@@ -1,0 +1,135 @@
+"""Named mission presets (:class:`SimConfig` instances). Numbers: seed 0, shared 2-core Xeon VM (bench/results).
+
+``tiny`` - tests and quick pipeline runs (simulate ~2.5 s, write bag + sidecars ~1.5 s)
+    4 lawn-mower lines of 600 m heading east (ENU yaw 0), 50 m altitude, 256 beams over 120 deg
+    (nominal swath 173 m), 30 % overlap (line spacing 121 m), 40 m Dubins turns, then one revisit line at
+    60 deg across all four lines (~760 m; ~650 m of it over earlier swaths, 87 % of its returns).
+    4.3 km, 0.59 h at 2 m/s. Ping rate ~5.4 Hz from the two-way time, decimated x3 (~1.1 m ping spacing):
+    ~3.9 k pings, ~0.96 M points. DR deliberately strong for its short duration (1 deg/sqrt(h) heading walk,
+    ~5 mm/s velocity bias): final error ~3 m, max ~21 m, revisit ~9 m off the earlier lines (median).
+``demo`` - the README demo (simulate ~7-12 s, write ~3 s; a few minutes through the pipeline on 2 cores)
+    5 lines of 1.4 km, 75 m altitude, 400 beams over 130 deg (swath 322 m), 20 % overlap (spacing 257 m):
+    ~1.4 x 1.4 km surveyed (1.9 km^2 with the swath), plus one revisit line at 55 deg (~1.7 km over earlier
+    swaths). 10.5 km, 1.16 h at 2.5 m/s; ping rate ~3.5 Hz decimated x2 (~1.4 m spacing): ~7.3 k pings,
+    ~2.8 M points. DR final error ~31 m, revisit ~9-10 m off (median, max ~29 m).
+``paper`` - paper scale (Tan et al. 2023: ~10 km^2 under Thwaites glacier, ~6 h, Hugin + EM 2040)
+    11 lines of 3.4 km, 90 m altitude, 400 beams over 130 deg (swath 386 m), 25 % overlap (spacing 290 m):
+    11.2 km^2, plus one long revisit line at 50 deg (the paper's orange track, ~4.3 km over earlier swaths).
+    46 km, 5.8 h at 2.2 m/s; ping rate ~3 Hz decimated x2: ~31 k pings, ~12 M points (simulate ~45-75 s,
+    ~1.5 GB RAM). Hours of drift (0.3 deg/sqrt(h) heading walk, 0.3 % scale, ~2 mm/s current bias): final
+    error ~80 m, revisit line ~18 m off the earlier lines (median, max ~77 m).
+
+Every preset uses the default terrain mix (fractal relief + glacial lineations + iceberg ploughmarks +
+ridges/escarpments + boulder fields, ~600 m deep, relief std 6-15 m); change it with ``--terrain`` or the
+``terrain.families`` / ``terrain.weights`` keys of a YAML config (e.g. ``--terrain plain`` for the featureless
+hard case, ``--terrain fractal,sandwaves:0.5``).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping
+
+from ..config.base import ConfigError, from_dict, to_dict
+from ..config.sim import DrConfig, MbesConfig, SimConfig, SurveyConfig, TerrainConfig
+
+PRESETS: dict[str, SimConfig] = {
+    "tiny": SimConfig(
+        name="tiny",
+        terrain=TerrainConfig(margin_m=120.0),
+        survey=SurveyConfig(speed_mps=2.0, altitude_m=50.0, num_lines=4, line_length_m=600.0, overlap=0.3,
+                            turn_radius_m=40.0, num_revisit_lines=1, revisit_angle_deg=60.0,
+                            revisit_extension_m=60.0),
+        mbes=MbesConfig(num_beams=256, swath_deg=120.0, ping_decimation=3),
+        dr=DrConfig(heading_bias_deg=0.5, heading_rw_deg_per_sqrt_h=1.0, velocity_scale_error=0.005,
+                    velocity_noise_mps=0.01, velocity_bias_mps=(0.004, -0.003), depth_drift_m_per_h=0.2),
+    ),
+    "demo": SimConfig(
+        name="demo",
+        survey=SurveyConfig(speed_mps=2.5, altitude_m=75.0, num_lines=5, line_length_m=1400.0, overlap=0.2,
+                            turn_radius_m=50.0, num_revisit_lines=1, revisit_angle_deg=55.0,
+                            revisit_extension_m=80.0),
+        mbes=MbesConfig(num_beams=400, swath_deg=130.0, ping_decimation=2),
+        dr=DrConfig(heading_bias_deg=0.4, heading_rw_deg_per_sqrt_h=0.6, velocity_scale_error=0.004,
+                    velocity_bias_mps=(0.003, -0.002)),
+    ),
+    "paper": SimConfig(
+        name="paper",
+        survey=SurveyConfig(speed_mps=2.2, altitude_m=90.0, num_lines=11, line_length_m=3400.0, overlap=0.25,
+                            turn_radius_m=60.0, num_revisit_lines=1, revisit_angle_deg=50.0,
+                            revisit_extension_m=150.0),
+        mbes=MbesConfig(num_beams=400, swath_deg=130.0, ping_decimation=2),
+        dr=DrConfig(heading_bias_deg=0.3, heading_rw_deg_per_sqrt_h=0.3, velocity_scale_error=0.003,
+                    velocity_bias_mps=(0.0015, -0.001)),
+    ),
+}
+
+
+DESCRIPTIONS: dict[str, str] = {
+    "tiny": "4 x 600 m lines + 1 crossing line, 50 m altitude, 256 beams, ~0.6 h: tests and quick runs",
+    "demo": "5 x 1.4 km lines + 1 crossing line (~1.4 x 1.4 km), 75 m altitude, 400 beams, ~1.2 h: README demo",
+    "paper": "11 x 3.4 km lines + 1 crossing line (~11 km^2), 90 m altitude, 400 beams, ~6 h: paper scale",
+}
+
+
+def preset_names() -> list[str]:
+    return sorted(PRESETS)
+
+
+def get_preset(name: str) -> SimConfig:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ConfigError(f"unknown preset '{name}'; choose from {preset_names()}") from None
+
+
+def _merge(base: dict, over: Mapping[str, Any], prefix: str = "") -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        key = f"{prefix}{k}"
+        if k not in out:
+            raise ConfigError(f"unknown config key(s): {key}")
+        if isinstance(out[k], dict):
+            if not isinstance(v, Mapping):
+                raise ConfigError(f"{key}: expected a mapping, got {v!r}")
+            out[k] = _merge(out[k], v, key + ".")
+        else:
+            out[k] = v
+    return out
+
+
+def apply_overrides(cfg: SimConfig, overrides: Mapping[str, Any] | None) -> SimConfig:
+    """``cfg`` with a nested dict of overrides applied (validated; unknown keys raise ConfigError)."""
+    if not overrides:
+        return cfg
+    return from_dict(SimConfig, _merge(to_dict(cfg), overrides))
+
+
+def parse_terrain_mix(spec: str) -> dict[str, Any]:
+    """``'fractal,lineations:0.5'`` -> ``{'families': [...], 'weights': [...]}`` (weight defaults to 1)."""
+    fams, weights = [], []
+    for item in (s.strip() for s in spec.split(",")):
+        if not item:
+            continue
+        name, _, w = item.partition(":")
+        try:
+            weight = float(w) if w else 1.0
+        except ValueError:
+            raise ConfigError(f"--terrain: bad weight in '{item}' (use NAME or NAME:WEIGHT)") from None
+        fams.append(name.strip())
+        weights.append(weight)
+    if not fams:
+        raise ConfigError("--terrain: no terrain family given")
+    return {"families": fams, "weights": weights}
+
+
+def with_terrain(cfg: SimConfig, spec: str) -> SimConfig:
+    return apply_overrides(cfg, {"terrain": parse_terrain_mix(spec)})
+
+
+def replace_section(cfg: SimConfig, **sections: Any) -> SimConfig:
+    """``replace_section(cfg, survey=dict(num_lines=2))``: shallow per-section override (tests, scripts)."""
+    out = {}
+    for name, vals in sections.items():
+        sec = getattr(cfg, name)
+        out[name] = dataclasses.replace(sec, **vals) if isinstance(vals, dict) else vals
+    return dataclasses.replace(cfg, **out)
