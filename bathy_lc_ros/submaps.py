@@ -42,10 +42,24 @@ def farthest_point_sample(points: np.ndarray, n: int) -> np.ndarray:
     return idx
 
 
+def spike_mask(points: np.ndarray, k: int, min_dz: float, mad_factor: float) -> np.ndarray:
+    """(N,) bool, True = keep: |z - median z of the k nearest xy neighbours| <= max(min_dz, mad_factor * sigma)."""
+    from scipy.spatial import cKDTree
+
+    if k <= 0 or len(points) <= k:
+        return np.ones(len(points), dtype=bool)
+    _, idx = cKDTree(points[:, :2]).query(points[:, :2], k=k + 1)
+    zn = points[idx[:, 1:], 2]
+    med = np.median(zn, axis=1)
+    sigma = 1.4826 * np.median(np.abs(zn - med[:, None]), axis=1)
+    return np.abs(points[:, 2] - med) <= np.maximum(min_dz, mad_factor * sigma)
+
+
 def downsample(points: np.ndarray, cfg: SubmapConfig, rng: np.random.Generator) -> np.ndarray:
-    """Random subsample to ``presample_points`` then FPS to ``num_points``: (N, 3) -> (num_points, 3)."""
+    """Random subsample to ``presample_points``, spike filter, FPS to ``num_points``: (N, 3) -> (<= num_points, 3)."""
     if len(points) > cfg.presample_points:
         points = points[np.sort(rng.choice(len(points), cfg.presample_points, replace=False))]
+    points = points[spike_mask(points, cfg.outlier_neighbors, cfg.outlier_min_dz_m, cfg.outlier_mad_factor)]
     if len(points) > cfg.num_points:
         if cfg.fps:
             points = points[farthest_point_sample(points, cfg.num_points)]

@@ -92,3 +92,16 @@ def test_odometry_buffer_interpolates_and_tolerates_disorder():
     assert buf.pose_at(3 * 10**9) is None  # inside a 4 s gap > max_gap
     with pytest.raises(ValueError, match="rigid"):
         buf.add(6 * 10**9, np.zeros((4, 4)))
+
+
+def test_spike_filter_removes_planted_outliers_and_keeps_sloped_seabed(rng):
+    from bathy_lc_ros.submaps import spike_mask
+    xy = rng.uniform(-100, 100, size=(16000, 2))
+    z = seabed(xy[:, 0], xy[:, 1]) + 0.5 * xy[:, 0]  # a 27 deg slope plus relief
+    P = np.column_stack([xy, z])
+    bad = rng.choice(len(P), 160, replace=False)
+    P[bad, 2] += rng.choice([-1, 1], 160) * rng.uniform(10, 40, 160)
+    keep = spike_mask(P, 12, 3.0, 4.0)
+    assert not keep[bad].any()
+    good = np.setdiff1d(np.arange(len(P)), bad)
+    assert keep[good].mean() > 0.995

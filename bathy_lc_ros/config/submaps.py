@@ -15,3 +15,8 @@ class SubmapConfig:
     min_points: int = param(8192, min=1, help="fewer raw points than this within the cylinder -> no submap (logged)")
     seed: int = param(0, min=0, help="seed of the random subsampling")
     fps: bool = param(True, help="farthest-point sampling after the random subsample (False: random only)")
+    outlier_neighbors: int = param(12, min=0, help="spike filter before FPS (FPS favours outliers): compare each "
+                                   "point's z with the median z of its k nearest xy neighbours (0 = off)")
+    outlier_min_dz_m: float = param(3.0, min=0.0, help="spike filter: reject |z - median| above "
+                                    "max(this, outlier_mad_factor * robust sigma of the neighbours)")
+    outlier_mad_factor: float = param(4.0, min=0.0, help="spike filter: multiple of the neighbours' robust sigma")
