@@ -33,9 +33,7 @@ class CandidateConfig:
 class MatchingConfig:
     """Keypoint selection and descriptor matching (paper: BF matcher with cross-check)."""
 
-    central_fraction: float = param(0.73, min=0.0, max=1.0, help="keypoint candidates: points within this fraction "
-                                    "of the submap radius (xy), used by the embedding")
-    num_keypoint_candidates: int = param(512, min=1, help="FPS keypoint candidates per submap, used by the embedding")
+    # Keypoint candidates (central 73 %, FPS 512) are chosen by the embedder: see ModelConfig.
     weight_quantile: float = param(0.7, min=0.0, max=1.0, help="keep keypoints whose weight is above this quantile "
                                    "(threshold: the lower of the two clouds' quantiles)")
     descriptor_threshold: float = param(0.1, min=0.0, help="max Euclidean distance between matched unit-norm "
