@@ -125,10 +125,8 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return out
 
 
-def load_yaml(cls: type[T], path: str | Path | None) -> T:
-    """Load section ``cls`` from a YAML file (None → defaults)."""
-    if path is None:
-        return from_dict(cls, {})
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """The mapping in a YAML file; ConfigError if missing, invalid, or not a mapping."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
@@ -136,7 +134,14 @@ def load_yaml(cls: type[T], path: str | Path | None) -> T:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:
         raise ConfigError(f"config file {path} is not valid YAML: {exc}") from None
-    return from_dict(cls, data)
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config file {path}: expected a mapping at the top level, got {type(data).__name__}")
+    return dict(data)
+
+
+def load_yaml(cls: type[T], path: str | Path | None) -> T:
+    """Load section ``cls`` from a YAML file (None → defaults)."""
+    return from_dict(cls, {} if path is None else read_yaml(path))
 
 
 def dump_yaml(cfg: Any, path: str | Path) -> Path:

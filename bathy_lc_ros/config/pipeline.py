@@ -27,20 +27,10 @@ class PipelineConfig:
 
 def load_pipeline_config(path=None) -> PipelineConfig:
     """PipelineConfig from YAML: plain sections, or a ROS params file (``/**: ros__parameters: ...``)."""
-    from pathlib import Path
-
-    import yaml
-
-    from .base import ConfigError, from_dict
+    from .base import from_dict, read_yaml
     if path is None:
         return PipelineConfig()
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config file not found: {path}")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {path} is not valid YAML: {exc}") from None
+    data = read_yaml(path)
     if isinstance(data, dict) and len(data) == 1:
         (only,) = data.values()
         if isinstance(only, dict) and "ros__parameters" in only:
