@@ -36,11 +36,13 @@ class MatchingConfig:
     # Keypoint candidates (central 73 %, FPS 512) are chosen by the embedder: see ModelConfig.
     weight_quantile: float = param(0.7, min=0.0, max=1.0, help="keep keypoints whose weight is above this quantile "
                                    "(threshold: the lower of the two clouds' quantiles)")
-    descriptor_threshold: float = param(0.1, min=0.0, help="max Euclidean distance between matched unit-norm "
-                                        "descriptors (paper value; trained nets may need another)")
+    descriptor_threshold: float = param(0.3, min=0.0, help="max Euclidean distance between matched unit-norm "
+                                        "descriptors. Paper: 0.1 for its net; measured on the shipped weights (tiny "
+                                        "mission): true pairs median 0.31, random pairs median 1.3")
     cross_check: bool = param(True, help="mutual nearest neighbours only")
     depth_gate_m: float = param(2.0, min=0.0, help="reject matches whose absolute depths differ by more than this")
-    min_matches: int = param(3, min=1, help="a candidate is a loop closure with at least this many matches")
+    min_matches: int = param(10, min=1, help="a candidate is a loop closure with at least this many matches. "
+                             "Paper: 3 at its threshold; with 0.3, non-overlapping pairs reached 8 (tiny mission)")
     keep_multiple: bool = param(False, help="keep every accepted candidate, not only the one with most matches")
 
 
@@ -49,7 +51,8 @@ class RegistrationConfig:
     """Coarse (RANSAC + SVD) and fine (GICP) registration, and the constraint covariance."""
 
     svd_max_matches: int = param(20, min=3, help="coarse SVD refit on the best N inlier matches (paper: 20)")
-    ransac_iterations: int = param(200, min=1, help="RANSAC minimal-sample (3-point) iterations")
+    ransac_iterations: int = param(1000, min=1, help="RANSAC minimal-sample (3-point) iterations (inlier ratios "
+                                   "of 20-40 % are common: 1000 samples keep P(no clean sample) < 1e-3 at 20 %)")
     ransac_inlier_threshold_m: float = param(3.0, min=0.0, help="a match is an inlier if the transformed source "
                                              "keypoint lies within this distance of its target keypoint")
     ransac_min_inliers: int = param(3, min=3, help="reject the coarse alignment with fewer inliers")
