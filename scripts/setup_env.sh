@@ -38,8 +38,30 @@ np_inc=$("$VENV/bin/python" -c "import numpy; print(numpy.get_include())")
 done
 
 # 4. colcon build of the interface package and this package into install/.
+# tf2-shim: tf2_msgs is not on PyPI; build scripts/ros_shims/tf2_msgs (TFMessage only) into the venv (merged
+# install: already on every search path) only when `import tf2_msgs` fails, or when the venv holds our shim
+# (.tf2-shim = its source hash: rebuilt when the shim's files change). A ROS 2 installation never builds it.
+tf2_shim="" shim_hash=""
+if [ -f "$VENV/.tf2-shim" ] || ! "$VENV/bin/python" -c 'import tf2_msgs' >/dev/null 2>&1; then
+  tf2_shim=scripts/ros_shims/tf2_msgs
+  shim_hash=$(cat "$tf2_shim"/msg/*.msg "$tf2_shim"/CMakeLists.txt "$tf2_shim"/package.xml | sha256sum | cut -c1-16)
+fi
+if [ -n "$tf2_shim" ] && [ "$(cat "$VENV/.tf2-shim" 2>/dev/null)" != "$shim_hash" ]; then
+  log "colcon build (tf2_msgs shim into .venv)"
+  mkdir -p log
+  (
+    export VIRTUAL_ENV=$VENV PATH=$VENV/bin:$PATH AMENT_PREFIX_PATH=$VENV
+    colcon --log-base log build --merge-install --base-paths "$tf2_shim" \
+      --build-base build/ros_shims --install-base "$VENV" \
+      --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$VENV/bin/python" \
+      --event-handlers console_direct- >log/colcon_build_tf2_shim.txt 2>&1 \
+      || { tail -40 log/colcon_build_tf2_shim.txt >&2; exit 1; }
+  )
+  "$VENV/bin/python" -c 'from tf2_msgs.msg import TFMessage' || { echo "tf2_msgs shim build failed" >&2; exit 1; }
+  echo "$shim_hash" > "$VENV/.tf2-shim"
+fi
 src_hash=$( (cat msg_defs/msg/*.msg msg_defs/CMakeLists.txt msg_defs/package.xml package.xml setup.py setup.cfg; \
-             ls launch_scripts launch_scripts/params) | sha256sum | cut -c1-16)
+             ls launch_scripts launch_scripts/params; echo "$tf2_shim $shim_hash") | sha256sum | cut -c1-16)
 if [ "$(cat install/.src-hash 2>/dev/null)" != "$src_hash" ] || [ ! -x install/bathy_lc_ros/lib/bathy_lc_ros/detector ]; then
   log "colcon build (bathy_lc_msgs, bathy_lc_ros)"
   mkdir -p log

@@ -22,7 +22,7 @@ def test_round_trip_custom_messages(tmp_path, rng, storage):
     closures = [make_closure(rng, i) for i in range(3)]
     pts = rng.normal(0, 30, size=(8192, 3)).astype(np.float32)
     T_odom_submap = geo.make_T(geo.rot_z(0.3), [10, 20, -3])
-    sm = Submap(4, 7_000_000_000, T_odom_submap, 6_000_000_000, 8_000_000_000, pts)
+    sm = Submap(4, 7_000_000_000, T_odom_submap, 6_000_000_000, 8_000_000_000, pts, travelled_m=1234.5)
     path = tmp_path / "bag"
     with BagWriter(path, storage) as w:
         w.write("/submaps", sm.stamp_ns, M.submap_msg(sm), SUBMAP)
@@ -40,6 +40,7 @@ def test_round_trip_custom_messages(tmp_path, rng, storage):
         np.testing.assert_allclose(b.covariance, a.covariance)
         assert b.consistency_rms_before == pytest.approx(3.5) and b.consistency_rms_after == pytest.approx(1.25)
     np.testing.assert_array_equal(sm2.points, pts)
+    assert sm2.travelled_m == 1234.5
     np.testing.assert_allclose(sm2.T_odom_submap, T_odom_submap, atol=1e-12)
     assert (sm2.id, sm2.stamp_ns, sm2.first_ping_stamp_ns, sm2.last_ping_stamp_ns) == (4, 7e9, 6e9, 8e9)
 
@@ -53,6 +54,7 @@ def write_odom_bag(path, n=50, storage="mcap"):
 def test_missing_topic_and_wrong_type_are_named(tmp_path):
     write_odom_bag(tmp_path / "b")
     with BagReader(tmp_path / "b") as r:
+        assert list(r.messages(["/absent"])) == [] and list(r.raw_messages(["/absent"])) == []
         with pytest.raises(BagError, match="missing topic /mbes/pings"):
             r.require({"/mbes/pings": "sensor_msgs/msg/PointCloud2"})
         with pytest.raises(BagError, match="/dr/odom has type nav_msgs/msg/Odometry, expected sensor_msgs"):

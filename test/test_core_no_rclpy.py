@@ -8,7 +8,7 @@ import bathy_lc_ros
 
 def core_modules():
     for info in pkgutil.walk_packages(bathy_lc_ros.__path__, "bathy_lc_ros."):
-        if not info.name.startswith("bathy_lc_ros.nodes"):
+        if not info.name.startswith("bathy_lc_ros.nodes") and not info.name.endswith("__main__"):
             yield info.name
 
 

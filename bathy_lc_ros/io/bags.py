@@ -129,6 +129,8 @@ class BagReader:
     def messages(self, topics: Sequence[str]) -> Iterator[BagMessage]:
         """Deserialized messages of ``topics`` in log-time order."""
         conns = [c for c in self._reader.connections if c.topic in set(topics)]
+        if not conns:  # rosbags reads every connection when given none
+            return
         index: dict[str, int] = {}
         try:
             for conn, stamp, raw in self._reader.messages(connections=conns):
@@ -149,6 +151,8 @@ class BagReader:
     def raw_messages(self, topics: Sequence[str] | None = None) -> Iterator[tuple[str, str, int, bytes]]:
         """(topic, msgtype, stamp_ns, cdr bytes) in log-time order (for replay)."""
         conns = [c for c in self._reader.connections if topics is None or c.topic in set(topics)]
+        if not conns:
+            return
         try:
             for conn, stamp, raw in self._reader.messages(connections=conns):
                 yield conn.topic, conn.msgtype, int(stamp), bytes(raw)

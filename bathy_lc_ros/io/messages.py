@@ -90,14 +90,14 @@ def tf_message(stamp: int, transforms: list[tuple[str, str, np.ndarray]]):
 def submap_msg(sm: Submap, frame_id: str = "odom"):
     return _t(SUBMAP)(header=header(sm.stamp_ns, frame_id), id=int(sm.id), pose=pose_msg(sm.T_odom_submap),
                       first_ping_stamp=time_msg(sm.first_ping_stamp_ns), last_ping_stamp=time_msg(sm.last_ping_stamp_ns),
-                      cloud=xyz_cloud(sm.stamp_ns, f"submap_{sm.id}", sm.points))
+                      cloud=xyz_cloud(sm.stamp_ns, f"submap_{sm.id}", sm.points), travelled_m=float(sm.travelled_m))
 
 
 def submap_from_msg(msg: Any, context: str = "Submap") -> Submap:
     pts = read_xyz(msg.cloud, context=context).astype(np.float32)
     return Submap(id=int(msg.id), stamp_ns=stamp_ns(msg.header.stamp), T_odom_submap=T_from_pose_msg(msg.pose),
                   first_ping_stamp_ns=stamp_ns(msg.first_ping_stamp), last_ping_stamp_ns=stamp_ns(msg.last_ping_stamp),
-                  points=pts)
+                  points=pts, travelled_m=float(getattr(msg, "travelled_m", 0.0)))
 
 
 def loop_closure_msg(lc: LoopClosure, frame_id: str = "odom"):

@@ -1,0 +1,239 @@
+"""Online protocol: the `process` pipeline (OfflinePipeline) over the whole mission, judged with ground truth.
+
+- Closures: correct when T_target_source is within ``online.tolerance_m`` / ``online.tolerance_deg`` of the truth
+  ``inv(T_true(target stamp)) @ T_true(source stamp)``. Precision over the detector's closures (and over those
+  the back-end accepted); recall over source submaps that truly overlap (GT overlap fraction >=
+  ``overlap.positive_min_fraction``) an earlier submap the detector may test, i.e. not excluded by its temporal
+  exclusion (last ``exclude_last_k`` submaps, less than ``exclude_travel_m`` of DR travel ago).
+- Relative pose errors after the coarse SVD (``LoopClosure.T_target_source_coarse``) and after GICP.
+- ATE (anchored at the first pose) of DR and of the corrected trajectory against GT.
+- A detection-level precision-recall curve over the minimum-match threshold from one run: the detector's
+  ``last_outcomes`` (num_matches of every candidate) are recorded by a wrapper around
+  ``LoopClosureDetector.add_submap``; at threshold k a source is predicted when its best candidate has >= k
+  matches (ties: lowest target id, as the detector), correct when that candidate truly overlaps it.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..config.evaluation import EvaluationConfig
+from ..detection.detector import CandidateOutcome
+from ..geometry import inv
+from ..pipeline import OfflinePipeline, PipelineResult
+from ..types import LoopClosure, Submap, SubmapFeatures
+from .ground_truth import GroundTruth, overlap_fraction, place, read_ground_truth
+from .metrics import ate, precision_recall_curve, relative_pose_error, summarize
+from .protocol_paper import consistency_of
+
+log = logging.getLogger(__name__)
+
+
+class RecordingPipeline(OfflinePipeline):
+    """OfflinePipeline that records, per new submap, the detector's candidate outcomes and raw closures."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.outcomes: dict[int, list[CandidateOutcome]] = {}
+        self.detected: list[LoopClosure] = []
+
+    def _wrap(self, detector) -> None:
+        if getattr(detector, "_evaluation_wrapped", False):
+            return
+        original = detector.add_submap
+
+        def add_submap(submap: Submap) -> list[LoopClosure]:
+            out = original(submap)
+            self.outcomes[submap.id] = list(detector.last_outcomes)
+            self.detected.extend(out)
+            return out
+
+        detector.add_submap = add_submap
+        detector._evaluation_wrapped = True
+
+    def _on_submap(self, sm, detector, *args, **kwargs):
+        self._wrap(detector)
+        return super()._on_submap(sm, detector, *args, **kwargs)
+
+
+@dataclass
+class ClosureEval:
+    source_id: int
+    target_id: int
+    num_matches: int
+    accepted_by_backend: bool
+    correct: bool
+    true_overlap: float
+    err_dr: tuple[float, float]  # (m, deg) of the DR prior
+    err_coarse: tuple[float, float]
+    err_fine: tuple[float, float]
+    rms_before: float
+    rms_after: float
+    rms_gt: float = float("nan")  # consistency at the true relative pose (the metric's floor)
+
+
+@dataclass
+class OnlineResult:
+    pipeline: PipelineResult
+    gt: GroundTruth
+    closures: list[ClosureEval]
+    outcomes: dict[int, list[CandidateOutcome]]
+    overlap: dict[tuple[int, int], float]  # (source, target) GT overlap of eligible pairs near each other
+    positive_sources: list[int]
+    summary: dict = field(default_factory=dict)
+
+
+def eligible(order_s: int, order_t: int, travel_s: float, travel_t: float, cand_cfg) -> bool:
+    """The detector's temporal exclusion: may source (added at position order_s) test target (order_t)?"""
+    if order_t >= order_s:
+        return False
+    if cand_cfg.exclude_last_k > 0 and order_s - order_t <= cand_cfg.exclude_last_k:
+        return False
+    return travel_s - travel_t >= cand_cfg.exclude_travel_m
+
+
+def true_overlaps(submaps: list[Submap], gt: GroundTruth, cfg: EvaluationConfig) -> dict[tuple[int, int], float]:
+    """GT overlap fraction of every eligible (source, target) pair whose GT centres are within 2 radii."""
+    cand = cfg.pipeline.detection.candidates
+    R = cfg.pipeline.submaps.radius_m
+    T = gt.at([s.stamp_ns for s in submaps]) if submaps else np.zeros((0, 4, 4))
+    world = [place(s, T[k]) for k, s in enumerate(submaps)]
+    trees: dict[int, cKDTree] = {}
+    out: dict[tuple[int, int], float] = {}
+    xy = T[:, :2, 3]
+    for a, s in enumerate(submaps):
+        near = np.flatnonzero(np.linalg.norm(xy[:a] - xy[a], axis=1) <= 2 * R) if a else []
+        for b in near:
+            t = submaps[b]
+            if not eligible(a, int(b), s.travelled_m, t.travelled_m, cand):
+                continue
+            if b not in trees:
+                trees[int(b)] = cKDTree(world[b])
+            out[(s.id, t.id)] = overlap_fraction(world[a], world[b], cfg.overlap.distance_m, trees[int(b)])
+    return out
+
+
+def evaluate_online(res: PipelineResult, gt: GroundTruth, cfg: EvaluationConfig,
+                    outcomes: dict[int, list[CandidateOutcome]], detected: list[LoopClosure] | None = None
+                    ) -> OnlineResult:
+    """Judge a pipeline run with ground truth (see the module docstring)."""
+    oc = cfg.online
+    by_id = {s.id: s for s in res.submaps}
+    overlap = true_overlaps(res.submaps, gt, cfg)
+    thr = cfg.overlap.positive_min_fraction
+    pos_sources = sorted({s for (s, _t), f in overlap.items() if f >= thr})
+    accepted = {(lc.source_id, lc.target_id) for lc in res.closures}
+    detected = list(detected) if detected is not None else list(res.closures)
+    evals = []
+    for lc in detected:
+        s, t = by_id.get(lc.source_id), by_id.get(lc.target_id)
+        if s is None or t is None:
+            continue
+        T_true = gt.relative(t.stamp_ns, s.stamp_ns)
+        T_prior = inv(t.T_odom_submap) @ s.T_odom_submap
+        e_f = relative_pose_error(lc.T_target_source, T_true)
+        e_c = relative_pose_error(lc.T_target_source_coarse, T_true) if lc.T_target_source_coarse is not None \
+            else (float("nan"), float("nan"))
+        ov = overlap.get((s.id, t.id))
+        if ov is None:
+            ov = overlap_fraction(place(s, gt.pose(s.stamp_ns)), place(t, gt.pose(t.stamp_ns)), cfg.overlap.distance_m)
+        evals.append(ClosureEval(s.id, t.id, int(lc.num_matches), (s.id, t.id) in accepted,
+                                 e_f[0] <= oc.tolerance_m and e_f[1] <= oc.tolerance_deg, float(ov),
+                                 relative_pose_error(T_prior, T_true), e_c, e_f, float(lc.consistency_rms_before),
+                                 float(lc.consistency_rms_after),
+                                 consistency_of(s, t, T_true, cfg.pipeline.detection.consistency)))
+    out = OnlineResult(res, gt, evals, outcomes, overlap, pos_sources)
+    out.summary = summarize_online(out, cfg)
+    return out
+
+
+def _closure_stats(evals: list[ClosureEval], n_pos_sources: int, pos_sources: set[int]) -> dict:
+    correct = [e for e in evals if e.correct]
+    found = {e.source_id for e in correct} & pos_sources
+    return {"closures": len(evals), "correct": len(correct),
+            "precision": len(correct) / len(evals) if evals else float("nan"),
+            "recall": len(found) / n_pos_sources if n_pos_sources else float("nan"),
+            "sources_found": len(found)}
+
+
+def pr_curve_from_outcomes(outcomes: dict[int, list[CandidateOutcome]], overlap: dict[tuple[int, int], float],
+                           positive_sources: list[int], min_overlap: float, max_threshold: int):
+    """Detection PR curve over the min-match threshold (one point per threshold 1..max_threshold)."""
+    scores, correct = [], []
+    for sid, outs in sorted(outcomes.items()):
+        if not outs:
+            continue
+        best = sorted(outs, key=lambda o: (-o.num_matches, o.target_id))[0]
+        scores.append(best.num_matches)
+        correct.append(overlap.get((sid, best.target_id), 0.0) >= min_overlap)
+    return precision_recall_curve(scores, correct, len(positive_sources), range(1, max_threshold + 1))
+
+
+def summarize_online(r: OnlineResult, cfg: EvaluationConfig) -> dict:
+    res, gt = r.pipeline, r.gt
+    pos = set(r.positive_sources)
+    ok = [e for e in r.closures if e.correct]
+
+    def errs(es, which):
+        return {"m": summarize([getattr(e, which)[0] for e in es]), "deg": summarize([getattr(e, which)[1] for e in es])}
+
+    ate_dr = ate(res.dr.poses, gt.at(res.dr.stamps_ns)) if res.dr is not None and len(res.dr) else None
+    ate_cor = ate(res.corrected.poses, gt.at(res.corrected.stamps_ns)) \
+        if res.corrected is not None and len(res.corrected) else None
+    sub_ids = [s.id for s in res.submaps if s.id in res.submap_poses_map]
+    ate_sub = None
+    if sub_ids:
+        by_id = {s.id: s for s in res.submaps}
+        G = gt.at([by_id[i].stamp_ns for i in sub_ids])
+        ate_sub = {"dr": ate(np.array([by_id[i].T_odom_submap for i in sub_ids]), G).as_dict(),
+                   "corrected": ate(np.array([res.submap_poses_map[i] for i in sub_ids]), G).as_dict()}
+    curve = pr_curve_from_outcomes(r.outcomes, r.overlap, r.positive_sources, cfg.overlap.positive_min_fraction,
+                                   cfg.online.pr_max_threshold)
+    mm = cfg.pipeline.detection.matching.min_matches
+    return {
+        "submaps": len(res.submaps),
+        "tolerance": {"m": cfg.online.tolerance_m, "deg": cfg.online.tolerance_deg},
+        "sources_with_true_overlap": len(pos),
+        "eligible_pairs_near": len(r.overlap),
+        "detector": _closure_stats(r.closures, len(pos), pos),
+        "accepted_by_backend": _closure_stats([e for e in r.closures if e.accepted_by_backend], len(pos), pos),
+        "closures_rejected_by_backend": res.closures_rejected_by_backend,
+        "errors_all": {"dr": errs(r.closures, "err_dr"), "coarse": errs(r.closures, "err_coarse"),
+                       "gicp": errs(r.closures, "err_fine")},
+        "errors_correct": {"dr": errs(ok, "err_dr"), "coarse": errs(ok, "err_coarse"), "gicp": errs(ok, "err_fine")},
+        "consistency_rms_before_m": summarize([e.rms_before for e in r.closures]),
+        "consistency_rms_after_m": summarize([e.rms_after for e in r.closures]),
+        "consistency_rms_at_gt_m": summarize([e.rms_gt for e in r.closures]),
+        "ate": {"dr": ate_dr.as_dict() if ate_dr else None, "corrected": ate_cor.as_dict() if ate_cor else None,
+                "submap_centres": ate_sub},
+        "pr_curve": curve.as_dict(),
+        "pr_at_min_matches": curve.at(mm) if len(curve.thresholds) else None,
+        "detector_stats": _jsonable(res.detector_stats),
+        "timings_s": {k: float(v) for k, v in res.timings_s.items()},
+        "wall_time_s": res.wall_time_s, "mission_duration_s": res.mission_duration_s,
+    }
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.generic):
+        return o.item()
+    return o
+
+
+def run_online_protocol(bag, cfg: EvaluationConfig, embed: Callable[[Submap], SubmapFeatures] | None = None,
+                        progress: bool = False, gt: GroundTruth | None = None) -> OnlineResult:
+    """`process` over the mission bag (no output bag), then :func:`evaluate_online`."""
+    gt = gt or GroundTruth(read_ground_truth(bag, cfg.pipeline.topics.gt_odom))
+    pipe = RecordingPipeline(cfg.pipeline, embed)
+    res = pipe.run(bag, None, progress=progress)
+    if res.interrupted:
+        log.warning("pipeline interrupted: evaluating the submaps processed so far")
+    return evaluate_online(res, gt, cfg, pipe.outcomes, pipe.detected)

@@ -1,0 +1,96 @@
+# Parameters of every bathy_lc_ros node (and `bathy-lc process --config`).
+# Generated from bathy_lc_ros/config (the one place for defaults): scripts/gen_params.py
+/**:
+  ros__parameters:
+    topics:
+      pings: /mbes/pings
+      dr_odom: /dr/odom
+      gt_odom: /gt/odom
+      tf_static: /tf_static
+      submaps: /submaps
+      loop_closures: /loop_closures
+      path: /slam/path
+      submap_poses: /slam/submap_poses
+      diagnostics: /diagnostics
+    frames:
+      map: map
+      odom: odom
+      base: base_link
+      sonar: mbes_link
+      sonar_extrinsic:
+      - 0.0
+      - 0.0
+      - 0.0
+      - 0.0
+      - 0.0
+      - 0.0
+    submaps:
+      spacing_m: 50.0
+      radius_m: 100.0
+      window_m: 100.0
+      num_points: 8192
+      presample_points: 16384
+      min_points: 8192
+      seed: 0
+      fps: true
+      outlier_neighbors: 12
+      outlier_min_dz_m: 3.0
+      outlier_mad_factor: 4.0
+    embedding:
+      weights: ''
+      device: cpu
+      num_threads: 1
+    detection:
+      candidates:
+        search_radius_base_m: 100.0
+        search_radius_growth_per_m: 0.02
+        search_radius_max_m: 300.0
+        exclude_last_k: 10
+        exclude_travel_m: 250.0
+        grid_cell_m: 100.0
+      matching:
+        weight_quantile: 0.7
+        descriptor_threshold: 0.3
+        cross_check: true
+        depth_gate_m: 2.0
+        min_matches: 10
+        keep_multiple: false
+      registration:
+        svd_max_matches: 20
+        ransac_iterations: 1000
+        ransac_inlier_threshold_m: 3.0
+        ransac_min_inliers: 3
+        ransac_min_sample_area_m2: 10.0
+        max_rotation_from_prior_deg: 20.0
+        backend: small_gicp
+        max_correspondence_distance_m: 5.0
+        max_iterations: 50
+        voxel_m: 1.0
+        num_neighbors: 20
+        num_threads: 1
+        rotation_epsilon_deg: 0.1
+        translation_epsilon_m: 0.001
+        cov_floor_trans_m: 0.1
+        cov_floor_rot_deg: 0.2
+      consistency:
+        cell_m: 2.0
+        min_points_per_cell: 1
+        min_overlap_cells: 50
+        require_improvement: true
+      seed: 0
+    backend:
+      prior_sigma_trans_m: 0.001
+      prior_sigma_rot_deg: 0.001
+      drift_xy_per_m: 0.02
+      drift_z_per_m: 0.002
+      drift_rp_deg_per_m: 0.002
+      drift_yaw_deg_per_m: 0.02
+      min_dr_sigma_trans_m: 0.01
+      min_dr_sigma_rot_deg: 0.01
+      robust_kernel: cauchy
+      robust_param: 1.0
+      relinearize_threshold: 0.0001
+      relinearize_skip: 1
+      iterations_per_closure: 20
+      min_closure_sigma_trans_m: 0.01
+      min_closure_sigma_rot_deg: 0.01
