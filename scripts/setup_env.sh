@@ -61,7 +61,7 @@ if [ -n "$tf2_shim" ] && [ "$(cat "$VENV/.tf2-shim" 2>/dev/null)" != "$shim_hash
   echo "$shim_hash" > "$VENV/.tf2-shim"
 fi
 src_hash=$( (cat msg_defs/msg/*.msg msg_defs/CMakeLists.txt msg_defs/package.xml package.xml setup.py setup.cfg; \
-             ls launch_scripts launch_scripts/params; echo "$tf2_shim $shim_hash") | sha256sum | cut -c1-16)
+             ls launch_scripts launch_scripts/params 2>/dev/null || true; echo "$tf2_shim $shim_hash") | sha256sum | cut -c1-16)
 if [ "$(cat install/.src-hash 2>/dev/null)" != "$src_hash" ] || [ ! -x install/bathy_lc_ros/lib/bathy_lc_ros/detector ]; then
   log "colcon build (bathy_lc_msgs, bathy_lc_ros)"
   mkdir -p log
