@@ -28,11 +28,16 @@ class InputStats:
     odom_bad: int = 0
     points: int = 0
     problems: list[str] = field(default_factory=list)  # first few bad-message descriptions
+    suppressed: bool = False  # more problems than listed
 
     def note(self, text: str) -> None:
+        """Keep and log the first 20 problems, then one line saying the rest are only counted."""
         if len(self.problems) < 20:
             self.problems.append(text)
-        log.warning(text)
+            log.warning(text)
+        elif not self.suppressed:
+            self.suppressed = True
+            log.warning("further bad messages are counted, not logged (see the summary)")
 
 
 def extrinsic_from_config(frames: FramesConfig) -> np.ndarray:

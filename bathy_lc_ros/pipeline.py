@@ -18,7 +18,7 @@ from .backend import PoseGraph
 from .config.pipeline import PipelineConfig
 from .detection.detector import LoopClosureDetector
 from .io import messages as M
-from .io.bags import BagWriter
+from .io.bags import BagError, BagWriter
 from .io.typestore import LOOP_CLOSURE, SUBMAP
 from .mission_input import InputStats, first_ping_frame, iter_pings, open_mission, read_dr, read_extrinsic
 from .odometry import OdometryBuffer
@@ -118,6 +118,10 @@ class OfflinePipeline:
                     if sm is not None:
                         self._on_submap(sm, detector, graph, writer, res, on_closure, bar)
                     t_read = time.perf_counter()
+                st = res.input_stats
+                if st.pings and st.pings_bad == st.pings:
+                    raise BagError(f"{cfg.topics.pings}: none of the {st.pings} pings could be decoded "
+                                   f"(first problem: {st.problems[0] if st.problems else 'unknown'})")
                 t1 = time.perf_counter()
                 rest = builder.flush()
                 res.timings_s["submaps"] += time.perf_counter() - t1

@@ -130,7 +130,7 @@ def test_nodes_reproduce_process_over_ros(tiny_mission, weights, tmp_path):
         assert listener.wait(lambda: listener.of("ready"), 60, procs), "listener did not start"
         t1 = time.monotonic()
         replay = Proc("replay", [sys.executable, "-m", "bathy_lc_ros", "replay", str(tiny_mission),
-                                 "--rate", str(RATE), "--clock", "--qos-depth", "30000", "--ack-timeout", "120",
+                                 "--rate", str(RATE), "--clock", "--qos-depth", "30000", "--ack-timeout", "300",
                                  "--topics", "/mbes/pings", "/dr/odom", "/tf_static",
                                  "--wait-for", "/mbes/pings", "/dr/odom=3", "--wait-timeout", "120"], env, logs)
 

@@ -183,16 +183,12 @@ def test_mission_without_revisit_is_a_clean_no_closure_result(cli_runs, setup):
         assert r.message_count("/slam/path") == 1
 
 
-@pytest.mark.xfail(strict=True, reason="core bug: a bag whose every ping is undecodable runs to 'exit 0, 0 submaps' "
-                   "(pipeline.py / mission_input.iter_pings) instead of failing like other unusable input")
 def test_bag_whose_every_ping_is_bad_is_unusable(cli_runs):
     run = cli_runs["all_pings_bad"]
     line = error_line(run)
     assert run["rc"] != 0 and "/mbes/pings" in line, line
 
 
-@pytest.mark.xfail(strict=True, reason="core bug: InputStats.note (mission_input.py) logs a warning for every bad "
-                   "message, not only the first 20 it keeps: 1447 bad pings = 1447 stderr lines")
 def test_bad_messages_do_not_flood_stderr(cli_runs):
     assert len(cli_runs["all_pings_bad"]["stderr"].splitlines()) < 60
 

@@ -39,24 +39,17 @@ BAD = [  # (id, yaml text, the dotted key / words the one-line error must contai
     ("root_not_mapping", "- 1\n- 2\n", "expected a mapping"),
 ]
 
-KNOWN_BUGS = [  # cases the core gets wrong today (see the reasons); strict: they fail loudly once fixed
+KNOWN_BUGS = [  # fixed cases, plus one the core still gets wrong (strict xfail: fails loudly once fixed)
     pytest.param("nan_threshold", "detection:\n  matching:\n    descriptor_threshold: .nan\n",
-                 "detection.matching.descriptor_threshold", id="nan_threshold",
-                 marks=pytest.mark.xfail(strict=True, reason="config/base.py _check_range: NaN passes min/max "
-                                         "checks (comparisons with NaN are False); the run goes on silently")),
+                 "detection.matching.descriptor_threshold", id="nan_threshold"),
     pytest.param("nan_grid_cell", "detection:\n  candidates:\n    grid_cell_m: .nan\n",
-                 "detection.candidates.grid_cell_m", id="nan_grid_cell",
-                 marks=pytest.mark.xfail(strict=True, reason="NaN passes _check_range; process then dies with a "
-                                         "ValueError traceback from detection/candidates.py CentreIndex")),
-    pytest.param("inf_spacing", "submaps:\n  spacing_m: .inf\n", "submaps.spacing_m", id="inf_spacing",
-                 marks=pytest.mark.xfail(strict=True, reason="+inf passes a min-only range; one submap per mission")),
+                 "detection.candidates.grid_cell_m", id="nan_grid_cell"),
+    pytest.param("inf_spacing", "submaps:\n  spacing_m: .inf\n", "submaps.spacing_m", id="inf_spacing"),
     pytest.param("cross_field_check", "detection:\n  candidates:\n    search_radius_max_m: 50\n",
                  "detection.candidates.search_radius_max_m", id="cross_field_check",
                  marks=pytest.mark.xfail(strict=True, reason="validate() in config/base.py calls section.check() "
                                          "without the prefix: the error names 'candidates.search_radius_max_m'")),
-    pytest.param("yaml_syntax", "detection: [1, 2\n", "not valid YAML", id="yaml_syntax",
-                 marks=pytest.mark.xfail(strict=True, reason="config/pipeline.py load_pipeline_config embeds the "
-                                         "multi-line yaml.YAMLError text: the error is not one line")),
+    pytest.param("yaml_syntax", "detection: [1, 2\n", "not valid YAML", id="yaml_syntax"),
 ]
 
 

@@ -405,9 +405,6 @@ def test_read_dr_counts_bad_odometry_and_sorts():
         read_dr(FakeReader(only_bad, topics.dr_odom), topics, InputStats())
 
 
-@pytest.mark.xfail(strict=True, reason="io/pointcloud2.py _data_bytes: a non-contiguous non-uint8 ndarray raises "
-                   "numpy's ValueError and a list with values > 255 raises OverflowError, not PointCloud2Error "
-                   "(mission_input.iter_pings only catches PointCloud2Error)")
 @pytest.mark.parametrize("data", [np.zeros(24, dtype=np.float32)[::2], [1, 2, 300] + [0] * 9],
                          ids=["strided_float32_array", "list_out_of_byte_range"])
 def test_odd_data_containers_raise_the_documented_error(data):

@@ -6,6 +6,7 @@ Unknown keys and out-of-range values raise :class:`ConfigError` naming the dotte
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from pathlib import Path
 from typing import Any, Mapping, TypeVar
@@ -69,6 +70,8 @@ def _check_range(value: Any, f: dataclasses.Field, key: str) -> None:
     vals = value if isinstance(value, tuple) else (value,)
     for v in vals:
         if isinstance(v, (int, float)) and not isinstance(v, bool):
+            if not math.isfinite(v):
+                raise ConfigError(f"{key}: {v} is not a finite number")
             if lo is not None and v < lo:
                 raise ConfigError(f"{key}: {v} is below the minimum {lo}")
             if hi is not None and v > hi:
@@ -133,7 +136,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     try:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {path} is not valid YAML: {exc}") from None
+        raise ConfigError(f"config file {path} is not valid YAML: {' '.join(str(exc).split())}") from None
     if not isinstance(data, Mapping):
         raise ConfigError(f"config file {path}: expected a mapping at the top level, got {type(data).__name__}")
     return dict(data)

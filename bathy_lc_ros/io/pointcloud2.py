@@ -62,6 +62,8 @@ def read_fields(msg: Any, names: Sequence[str] = ("x", "y", "z"), *, skip_nans: 
         raw = _data_bytes(msg.data)
     except AttributeError as exc:
         raise PointCloud2Error(f"{context}: not a PointCloud2 ({exc})") from None
+    except (ValueError, TypeError, OverflowError) as exc:
+        raise PointCloud2Error(f"{context}: data is not a byte buffer ({type(exc).__name__}: {exc})") from None
     if height < 0 or width < 0:
         raise PointCloud2Error(f"{context}: negative size {height}x{width}")
     n = height * width
