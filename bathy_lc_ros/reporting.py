@@ -58,6 +58,11 @@ def _jsonable(obj):
     return obj
 
 
+def _rejected(det: dict) -> str:
+    rej = det.get("rejected") or {}
+    return f"{sum(rej.values())} ({', '.join(f'{k} {v}' for k, v in sorted(rej.items()))})" if rej else "0"
+
+
 def print_summary(summary: dict) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -67,7 +72,7 @@ def print_summary(summary: dict) -> None:
             ("submaps", summary["submaps"]),
             ("candidates tested", summary["detector"].get("candidates_tested", "-")),
             ("closures accepted", summary["closures_accepted"]),
-            ("closures rejected (detector)", summary["detector"].get("rejected_total", "-")),
+            ("closures rejected (detector)", _rejected(summary["detector"])),
             ("closures rejected (back-end)", summary["closures_rejected_by_backend"])]
     if summary["consistency_rms_before_mean_m"] is not None:
         rows.append(("consistency RMS before → after",
