@@ -29,25 +29,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    import yaml
-
-    from ..config.base import ConfigError
+    from ..config.base import read_yaml
     from ..io.bags import BagError
     from ..sim.mission import sidecar_paths, simulate_mission, write_mission_bag
     from ..sim.presets import apply_overrides, get_preset, with_terrain
 
     cfg = get_preset(args.preset)
     if args.config:
-        path = Path(args.config)
-        if not path.is_file():
-            raise ConfigError(f"config file not found: {path}")
-        try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"config file {path} is not valid YAML: {exc}") from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"config file {path}: expected a mapping at the top level")
-        cfg = apply_overrides(cfg, data)
+        cfg = apply_overrides(cfg, read_yaml(args.config))
     if args.terrain:
         cfg = with_terrain(cfg, args.terrain)
     out = Path(args.output)

@@ -173,22 +173,10 @@ _PIPELINE_KEYS = {"topics", "frames", "submaps", "embedding", "detection", "back
 def load_evaluation_config(path=None) -> EvaluationConfig:
     """EvaluationConfig from YAML. A plain PipelineConfig YAML (or ROS params file) is accepted as the pipeline
     section; an EvaluationConfig YAML (sections ``pipeline``, ``paper``, ...) is read as is."""
-    from pathlib import Path
-
-    import yaml
-
-    from .base import from_dict
+    from .base import from_dict, read_yaml
     if path is None:
         return EvaluationConfig()
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config file not found: {path}")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {path} is not valid YAML: {exc}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {path}: expected a mapping")
+    data = read_yaml(path)
     if len(data) == 1:
         (only,) = data.values()
         if isinstance(only, dict) and "ros__parameters" in only:
