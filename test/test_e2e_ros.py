@@ -170,7 +170,7 @@ def test_nodes_reproduce_process_over_ros(tiny_mission, weights, tmp_path):
         assert int(b["received.odom"]) == rd.message_count("/dr/odom")
     assert not [k for k in b if k.startswith("bad.")], b
     assert b["extrinsic_source"].startswith("/tf_static")  # read through the tf2_msgs shim here
-    assert listener.diagnostics("detector").get("travelled_source") == "dr"
+    assert listener.diagnostics("detector").get("travelled_source") == "message"  # Submap.travelled_m is on the wire
 
     # identical submaps (ids, stamps, poses, the cloud bytes)
     got = {d["id"]: d for d in listener.of("submaps")}
