@@ -130,6 +130,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--paper-budget-s", type=float, default=900.0)
     ap.add_argument("--no-blas-compare", action="store_true")
+    ap.add_argument("--out-name", default="pipeline", help="bench/results/<name>.md and out/bench/<name>.json")
     a = ap.parse_args()
     if a.worker:
         return worker(a.worker, a.weights, a.out_bag, a.json, a.config)
@@ -144,7 +145,7 @@ def main() -> int:
             per_ping = demo["steady_s"] / demo["pings"]
             predicted = per_ping * 31_000 * 1.15 + 120  # paper: ~31 k pings; +15 % (longer DR, bigger graph) + sim
             if predicted > a.paper_budget_s:
-                paper_note = (f"not run: predicted {predicted / 60:.0f} min (from demo's {per_ping * 1e3:.0f} ms per "
+                paper_note = (f"not run: predicted {predicted / 60:.1f} min (from demo's {per_ping * 1e3:.0f} ms per "
                               f"ping x ~31 k pings, + simulation) exceeds the {a.paper_budget_s / 60:.0f}-min budget")
                 print(paper_note, flush=True)
                 continue
@@ -161,7 +162,7 @@ def main() -> int:
                              run_worker(bag, weights, "tiny_openblas1_nofps", one, {"submaps": {"fps": False}})))
     out = {"weights": wdesc, "missions": missions, "paper_note": paper_note,
            "variants": [{"label": k, **v} for k, v in variants]}
-    save_json("pipeline", out)
+    save_json(a.out_name, out)
 
     rows = [[m["preset"], f"{m['mission_h']:.2f} h / {m['distance_km']:.1f} km", f"{m['pings']:,}",
              f"{m['submaps']}", f"{m['closures']}", fmt_s(m["wall_s"]), fmt_s(m["steady_s"]),
@@ -207,7 +208,7 @@ def main() -> int:
              "submaps = SubmapBuilder (random presample + open3d FPS; includes importing open3d on first use); "
              "detection = embedding + candidates + matching + RANSAC/SVD + GICP + consistency; backend = iSAM2. "
              "'other' = wall time not in a stage (opening bags, writing the output bag, the final path).\n")
-    write_md("pipeline", text)
+    write_md(a.out_name, text)
     print(text)
     return 0
 

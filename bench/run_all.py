@@ -163,6 +163,7 @@ def _grab(md: Path, pattern: str) -> str | None:
 def summary_rows() -> list[list[str]]:
     rows = []
     pairs, scaling, training, pipe = (load_json(n) for n in ("pairs", "scaling", "training", "pipeline"))
+    paper = load_json("pipeline_paper")  # `bench_pipeline.py --presets paper --out-name pipeline_paper`, run apart
     if pairs:
         e = pairs["embedding"]["threads"]["1"]
         rows.append(["embedding per 8192-point submap, CPU 1 thread (φ / ψ / χ at 512 / total)",
@@ -179,7 +180,14 @@ def summary_rows() -> list[list[str]]:
                          f"{fmt_s(r['wall_s'])}, real-time factor **{r['rtf']:.0f}x** ({r['rtf_steady']:.0f}x "
                          f"without start-up), peak RSS {r['peak_rss_mb']:.0f} MB", "RTF ≥ 100x",
                          "[pipeline.md](pipeline.md)"])
-        if pipe.get("paper_note"):
+        paper_rows = [r for r in (paper or {}).get("missions", []) if r["preset"] == "paper"]
+        for r in paper_rows:
+            rows.append([f"`process` paper ({r['mission_h']:.2f} h mission, {r['submaps']} submaps, "
+                         f"{r['closures']} closures; run separately)",
+                         f"{fmt_s(r['wall_s'])}, real-time factor **{r['rtf']:.0f}x** ({r['rtf_steady']:.0f}x "
+                         f"without start-up), peak RSS {r['peak_rss_mb']:.0f} MB", "RTF ≥ 100x",
+                         "[pipeline_paper.md](pipeline_paper.md)"])
+        if pipe.get("paper_note") and not paper_rows:
             rows.append(["`process` paper", pipe["paper_note"], "-", "[pipeline.md](pipeline.md)"])
     if scaling:
         w = scaling["windows"]
@@ -211,6 +219,8 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="small sizes (a smoke test of the scripts, not results)")
     ap.add_argument("--only", default="", help="comma-separated subset of: " + ",".join(b[0] for b in BENCHES))
     ap.add_argument("--skip", default="", help="comma-separated benchmarks to skip")
+    ap.add_argument("--summary-only", action="store_true",
+                    help="run nothing: rewrite README.md from the numbers the last runs left in out/bench/")
     a = ap.parse_args()
     only = {s for s in a.only.split(",") if s}
     skip = {s for s in a.skip.split(",") if s}
@@ -219,8 +229,12 @@ def main() -> int:
     status = []
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
+    last = load_json("run_all_status") if a.summary_only else None
+    if last:
+        status, load0, a.quick = last["status"], last["load_before"], last["quick"]
+        info["date"], info["loadavg"] = last["date"], last["load_before"]
     for name, script, full, quick in BENCHES:
-        if (only and name not in only) or name in skip:
+        if a.summary_only or (only and name not in only) or name in skip:
             continue
         cmd = [sys.executable, str(ROOT / "bench" / script), *(quick if a.quick else full)]
         print(f"== {name}: {' '.join(cmd[1:])}", flush=True)
@@ -230,14 +244,23 @@ def main() -> int:
         status.append([name, f"`python bench/{script} {' '.join(cmd[2:])}`".replace(" `", "`"),
                        "ok" if rc == 0 else f"FAILED (exit {rc})", f"{dt:.0f} s"])
         print(f"== {name}: exit {rc} after {dt:.0f} s", flush=True)
-    text = header_md("Benchmark summary", "make bench  (= python bench/run_all.py" + (" --quick" if a.quick else "")
-                     + (f" --only {a.only}" if a.only else "") + (f" --skip {a.skip}" if a.skip else "") + ")",
-                     info, load0, ["all numbers: simulated missions (bathy_lc_ros/sim), wall-clock on shared CPUs; "
+    command = ("make bench  (= python bench/run_all.py" + (" --quick" if a.quick else "")
+               + (f" --only {a.only}" if a.only else "") + (f" --skip {a.skip}" if a.skip else "") + ")")
+    if last:
+        command = last["command"]
+    elif not a.summary_only:
+        save_json("run_all_status", {"status": status, "load_before": load0, "quick": a.quick, "date": info["date"],
+                                     "command": command})
+    text = header_md("Benchmark summary", command, info, load0, ["all numbers: simulated missions (bathy_lc_ros/sim), wall-clock on shared CPUs; "
                                    "medians of repetitions where stated in each file"])
     if a.quick:
         text += "**--quick run: small sizes, a smoke test of the scripts; not results.**\n\n"
     text += "## Summary\n\n" + md_table(["what", "result", "goal", "details"], summary_rows())
     text += "\n## Scripts run\n\n" + md_table(["benchmark", "command", "status", "wall time"], status)
+    if (JSON_DIR / "pipeline_paper.json").is_file():
+        text += ("\n`paper` was run apart (too long for the default budget of `bench_pipeline.py`): "
+                 "`python bench/bench_pipeline.py --presets paper --no-blas-compare --out-name pipeline_paper`, "
+                 "results in [pipeline_paper.md](pipeline_paper.md).\n")
     write_md("README", text)
     print(text)
     return 0 if all(s[2] == "ok" for s in status) else 1
