@@ -41,6 +41,36 @@ def test_bad_values_name_the_key(data, key):
         from_dict(Outer, data)
 
 
+@dataclass(frozen=True)
+class Band:
+    lo: float = param(1.0)
+    hi: float = param(2.0)
+    relative: bool = param(True, help="check() names the key relative to the section, else with its own name")
+
+    def check(self) -> None:
+        if self.lo > self.hi:
+            raise ConfigError(f"{'' if self.relative else 'band.'}lo: {self.lo} > hi {self.hi}")
+
+
+@dataclass(frozen=True)
+class Deep:
+    middle: Outer = param(factory=Outer)
+    band: Band = param(factory=Band)
+
+
+@dataclass(frozen=True)
+class Deepest:
+    deep: Deep = param(factory=Deep)
+
+
+@pytest.mark.parametrize("relative", [True, False])
+def test_cross_field_check_names_the_full_key_at_any_depth(relative):
+    with pytest.raises(ConfigError, match=r"^band\.lo: 3\.0 > hi"):
+        from_dict(Deep, {"band": {"lo": 3, "relative": relative}})
+    with pytest.raises(ConfigError, match=r"^deep\.band\.lo: 3\.0 > hi"):
+        from_dict(Deepest, {"deep": {"band": {"lo": 3, "relative": relative}}})
+
+
 def test_yaml_round_trip_and_flatten(tmp_path):
     cfg = from_dict(Outer, {"count": 7, "inner": {"mode": "b"}})
     path = dump_yaml(cfg, tmp_path / "c.yaml")

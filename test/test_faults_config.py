@@ -39,16 +39,14 @@ BAD = [  # (id, yaml text, the dotted key / words the one-line error must contai
     ("root_not_mapping", "- 1\n- 2\n", "expected a mapping"),
 ]
 
-KNOWN_BUGS = [  # fixed cases, plus one the core still gets wrong (strict xfail: fails loudly once fixed)
+KNOWN_BUGS = [  # regression cases for bugs the core once got wrong (all fixed)
     pytest.param("nan_threshold", "detection:\n  matching:\n    descriptor_threshold: .nan\n",
                  "detection.matching.descriptor_threshold", id="nan_threshold"),
     pytest.param("nan_grid_cell", "detection:\n  candidates:\n    grid_cell_m: .nan\n",
                  "detection.candidates.grid_cell_m", id="nan_grid_cell"),
     pytest.param("inf_spacing", "submaps:\n  spacing_m: .inf\n", "submaps.spacing_m", id="inf_spacing"),
     pytest.param("cross_field_check", "detection:\n  candidates:\n    search_radius_max_m: 50\n",
-                 "detection.candidates.search_radius_max_m", id="cross_field_check",
-                 marks=pytest.mark.xfail(strict=True, reason="validate() in config/base.py calls section.check() "
-                                         "without the prefix: the error names 'candidates.search_radius_max_m'")),
+                 "detection.candidates.search_radius_max_m", id="cross_field_check"),
     pytest.param("yaml_syntax", "detection: [1, 2\n", "not valid YAML", id="yaml_syntax"),
 ]
 

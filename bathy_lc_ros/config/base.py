@@ -80,8 +80,21 @@ def _check_range(value: Any, f: dataclasses.Field, key: str) -> None:
         raise ConfigError(f"{key}: {value!r} is not one of {list(choices)}")
 
 
+def _full_key(message: str, prefix: str) -> str:
+    """``message`` from a section's ``check()``, its leading key made a full dotted path under ``prefix``.
+
+    The message may name the key relative to the section (``iou_min: ...``) or starting with the section's
+    own name (``candidates.search_radius_max_m ...``); either way the section path is not repeated.
+    """
+    own = prefix.rstrip(".").rpartition(".")[2] + "."
+    return (prefix[:-len(own)] if message.startswith(own) else prefix) + message
+
+
 def validate(cfg: Any, prefix: str = "") -> None:
-    """Check every field of a section (recursively) against its declared range; raise ConfigError."""
+    """Check every field of a section (recursively) against its declared range, then its ``check()``.
+
+    Raises ConfigError naming the full dotted key; ``prefix`` is the section's own path (``"detection."``).
+    """
     hints = typing.get_type_hints(type(cfg))
     for f in dataclasses.fields(cfg):
         key = f"{prefix}{f.name}"
@@ -92,7 +105,12 @@ def validate(cfg: Any, prefix: str = "") -> None:
             _check_range(value, f, key)
     post = getattr(cfg, "check", None)
     if callable(post):
-        post()
+        try:
+            post()
+        except ConfigError as exc:
+            if not prefix:
+                raise
+            raise ConfigError(_full_key(str(exc), prefix)) from None
 
 
 def from_dict(cls: type[T], data: Mapping[str, Any] | None, prefix: str = "") -> T:
