@@ -1,4 +1,4 @@
-"""Node logic without spinning: the cores of bathy_lc_ros/nodes/common.py on typestore messages."""
+"""Node logic without spinning: the node cores, validation and parameters on typestore messages."""
 from dataclasses import replace
 
 import numpy as np
@@ -10,8 +10,16 @@ from bathy_lc_ros.config.pipeline import PipelineConfig
 from bathy_lc_ros.config.submaps import SubmapConfig
 from bathy_lc_ros.io import messages as M
 from bathy_lc_ros.io.typestore import typestore
-from bathy_lc_ros.nodes import common as C
+from bathy_lc_ros.nodes.backend_core import BackendCore
+from bathy_lc_ros.nodes.builder_core import DR_MAX_GAP_NS, BuilderCore, JumpGuard
+from bathy_lc_ros.nodes.detector_core import DetectorCore
 from bathy_lc_ros.nodes.diagnostics import Counters, diagnostic_array_bytes, parse_diagnostics
+from bathy_lc_ros.nodes.params import RosConfig, constraint_text, parameter_specs
+from bathy_lc_ros.nodes.params_docs import params_markdown_table
+from bathy_lc_ros.nodes.sequencing import SubmapSequencer
+from bathy_lc_ros.nodes.travel import TravelOdometer, TravelResolver
+from bathy_lc_ros.nodes.validation import (LOOP_CLOSURE, ODOMETRY, POINTCLOUD2, SUBMAP, TF_MESSAGE, BadMessage,
+                                           check_odometry, check_ping, decode)
 from bathy_lc_ros.odometry import OdometryBuffer
 from bathy_lc_ros.submaps import SubmapBuilder
 from bathy_lc_ros.types import LoopClosure, Submap, SubmapFeatures
@@ -58,8 +66,8 @@ def small_cfg(**submap_kw) -> PipelineConfig:
     return replace(PipelineConfig(), submaps=SubmapConfig(**kw))
 
 
-def ros_cfg(**kw) -> C.RosConfig:
-    return replace(C.RosConfig(), **kw)
+def ros_cfg(**kw) -> RosConfig:
+    return replace(RosConfig(), **kw)
 
 
 def odom_msg(stamp, T, frame="odom", child="base_link"):
@@ -76,7 +84,7 @@ def tf_static_msg():
 
 def reference_submaps(cfg, odom, pings):
     """What `bathy-lc process` computes: full DR buffer, the same builder."""
-    dr = OdometryBuffer(max_age_ns=2**62, max_gap_ns=C.DR_MAX_GAP_NS)
+    dr = OdometryBuffer(max_age_ns=2**62, max_gap_ns=DR_MAX_GAP_NS)
     for s, T in odom:
         dr.add(s, T)
     b = SubmapBuilder(cfg.submaps, T_base_sonar=T_BS)
@@ -118,7 +126,7 @@ def test_builder_core_matches_the_offline_computation(order):
     odom, pings = survey()
     ref = reference_submaps(cfg, odom, pings)
     counters = Counters()
-    core = C.BuilderCore(cfg, ros_cfg(dr_window_s=1000.0), counters)
+    core = BuilderCore(cfg, ros_cfg(dr_window_s=1000.0), counters)
     got = run_builder(core, odom, pings, order)
     assert len(ref) >= 5 and len(got) == len(ref)
     for a, b in zip(ref, got):
@@ -136,7 +144,7 @@ def test_pings_wait_in_a_bounded_queue_and_stale_ones_are_counted():
     cfg = small_cfg()
     odom, pings = survey(n_pings=30)
     counters = Counters()
-    core = C.BuilderCore(cfg, ros_cfg(ping_queue=10, dr_window_s=5.0), counters, tf_available=False)
+    core = BuilderCore(cfg, ros_cfg(ping_queue=10, dr_window_s=5.0), counters, tf_available=False)
     for s, pts in pings[:15]:  # no DR yet: the queue keeps the newest 10
         core.add_ping(ping_msg(s, pts))
     assert core.queued == 10 and counters.get("bad.pings.queue_overflow") == 5
@@ -148,13 +156,13 @@ def test_pings_wait_in_a_bounded_queue_and_stale_ones_are_counted():
     assert counters.get("processed.pings") == 10 and counters.get("bad.pings.stale_stamp") == 0
     assert core.dr.oldest_ns >= odom[-1][0] - 6 * NS  # then the window applies again
     # a ping that arrives older than the window is stale
-    with pytest.raises(C.BadMessage, match="stale_stamp"):
+    with pytest.raises(BadMessage, match="stale_stamp"):
         core.add_ping(ping_msg(*pings[0]))
     s, pts = pings[-1]
     core.add_ping(ping_msg(s, pts))
     core.step()
     assert counters.get("processed.pings") == 11
-    with pytest.raises(C.BadMessage, match="stale_stamp"):
+    with pytest.raises(BadMessage, match="stale_stamp"):
         core.add_odometry(odom_msg(odom[0][0], odom[0][1]))
 
 
@@ -162,7 +170,7 @@ def test_out_of_order_future_and_jump_confirmation():
     cfg = small_cfg()
     odom, pings = survey(n_pings=20)
     counters = Counters()
-    core = C.BuilderCore(cfg, ros_cfg(max_future_s=30.0), counters, tf_available=False)
+    core = BuilderCore(cfg, ros_cfg(max_future_s=30.0), counters, tf_available=False)
     for s, T in odom:
         core.add_odometry(odom_msg(s, T))
     core.add_ping(ping_msg(*pings[5]))
@@ -170,13 +178,13 @@ def test_out_of_order_future_and_jump_confirmation():
     core.step()
     assert counters.get("bad.pings.out_of_order") == 1
     far = pings[6][0] + 10**6 * NS
-    with pytest.raises(C.BadMessage, match="future_stamp"):
+    with pytest.raises(BadMessage, match="future_stamp"):
         core.add_ping(ping_msg(far, pings[6][1]))
-    with pytest.raises(C.BadMessage, match="future_stamp"):  # the node clock (wall) disagrees too
+    with pytest.raises(BadMessage, match="future_stamp"):  # the node clock (wall) disagrees too
         core.add_ping(ping_msg(pings[7][0], pings[7][1]), now_ns=pings[7][0] - 3600 * NS)
     # a DR jump is accepted once the next sample confirms it (a DR outage, not a bad stamp)
     last = odom[-1][0]
-    with pytest.raises(C.BadMessage, match="future_stamp"):
+    with pytest.raises(BadMessage, match="future_stamp"):
         core.add_odometry(odom_msg(last + 100 * NS, odom[-1][1]))
     core.add_odometry(odom_msg(last + 101 * NS, odom[-1][1]))
     assert core.dr.latest_ns == last + 101 * NS
@@ -194,43 +202,43 @@ def test_out_of_order_future_and_jump_confirmation():
 def test_bad_odometry_reasons(mutate, reason):
     msg = odom_msg(T0, np.eye(4))
     mutate(msg)
-    with pytest.raises(C.BadMessage) as e:
-        C.check_odometry(msg, "odom", "base_link")
+    with pytest.raises(BadMessage) as e:
+        check_odometry(msg, "odom", "base_link")
     assert e.value.reason == reason
 
 
 def test_bad_ping_reasons():
     pts = np.random.default_rng(0).normal(size=(20, 3)).astype(np.float32)
     ok = ping_msg(T0, pts)
-    assert len(C.check_ping(ok).points) == 20
+    assert len(check_ping(ok).points) == 20
     m = ping_msg(T0, pts)
     m.fields = m.fields[:2]
-    with pytest.raises(C.BadMessage, match="bad_cloud"):
-        C.check_ping(m)
+    with pytest.raises(BadMessage, match="bad_cloud"):
+        check_ping(m)
     m = ping_msg(T0, pts)
     m.data = m.data[:-5]
-    with pytest.raises(C.BadMessage, match="bad_cloud.*truncated"):
-        C.check_ping(m)
+    with pytest.raises(BadMessage, match="bad_cloud.*truncated"):
+        check_ping(m)
     m = ping_msg(T0, np.full((5, 3), np.nan, dtype=np.float32))
-    with pytest.raises(C.BadMessage, match="empty") as e:
-        C.check_ping(m)
+    with pytest.raises(BadMessage, match="empty") as e:
+        check_ping(m)
     assert e.value.ping.stamp_ns == T0  # its pose still counts, as in `bathy-lc process`
     m = ping_msg(T0, pts, frame="")
-    with pytest.raises(C.BadMessage, match="wrong_frame"):
-        C.check_ping(m)
+    with pytest.raises(BadMessage, match="wrong_frame"):
+        check_ping(m)
     m = ping_msg(T0, pts)
     m.width = 10**7
-    with pytest.raises(C.BadMessage, match="too_large"):
-        C.check_ping(m)
-    with pytest.raises(C.BadMessage, match="decode"):
-        C.decode(b"\x00\x01\x00\x00garbage", C.POINTCLOUD2)
+    with pytest.raises(BadMessage, match="too_large"):
+        check_ping(m)
+    with pytest.raises(BadMessage, match="decode"):
+        decode(b"\x00\x01\x00\x00garbage", POINTCLOUD2)
 
 
 def test_extrinsic_waits_for_tf_static_then_falls_back_to_the_parameter():
     cfg = replace(small_cfg(), frames=replace(PipelineConfig().frames, sonar_extrinsic=(1.0, 2.0, 3.0, 0.0, 0.0, 0.0)))
     odom, pings = survey(n_pings=10)
     clock = FakeClock()
-    core = C.BuilderCore(cfg, ros_cfg(tf_static_wait_s=2.0), Counters(), tf_available=True, clock=clock)
+    core = BuilderCore(cfg, ros_cfg(tf_static_wait_s=2.0), Counters(), tf_available=True, clock=clock)
     for s, T in odom:
         core.add_odometry(odom_msg(s, T))
     core.add_ping(ping_msg(*pings[0]))
@@ -242,13 +250,13 @@ def test_extrinsic_waits_for_tf_static_then_falls_back_to_the_parameter():
     np.testing.assert_allclose(core.builder.T_base_sonar[:3, 3], [1.0, 2.0, 3.0])
     assert core.extrinsic_source.startswith("frames.sonar_extrinsic")
     # georeferenced pings (odom frame) need no extrinsic
-    core2 = C.BuilderCore(cfg, ros_cfg(), Counters(), tf_available=True, clock=clock)
+    core2 = BuilderCore(cfg, ros_cfg(), Counters(), tf_available=True, clock=clock)
     for s, T in odom:
         core2.add_odometry(odom_msg(s, T))
     core2.add_ping(ping_msg(pings[0][0], pings[0][1], frame="odom"))
     core2.step()
     assert core2.georeferenced and core2.builder is not None
-    with pytest.raises(C.BadMessage, match="wrong_frame"):
+    with pytest.raises(BadMessage, match="wrong_frame"):
         core2.add_ping(ping_msg(pings[1][0], pings[1][1], frame="mbes_link"))
 
 
@@ -256,7 +264,7 @@ def test_idle_flush_and_session_reset_keep_ids_increasing():
     cfg = small_cfg()
     odom, pings = survey(n_pings=60)
     clock = FakeClock()
-    core = C.BuilderCore(cfg, ros_cfg(flush_idle_s=5.0), Counters(), clock=clock)
+    core = BuilderCore(cfg, ros_cfg(flush_idle_s=5.0), Counters(), clock=clock)
     core.add_tf_static(tf_static_msg())
     out = []
     for s, T in odom:
@@ -283,26 +291,26 @@ def test_idle_flush_and_session_reset_keep_ids_increasing():
 
 
 def test_jump_guard():
-    g = C.JumpGuard(10)
+    g = JumpGuard(10)
     g.check(100)
     g.check(95)  # older is not the guard's business
-    with pytest.raises(C.BadMessage):
+    with pytest.raises(BadMessage):
         g.check(1000)
-    with pytest.raises(C.BadMessage):
+    with pytest.raises(BadMessage):
         g.check(5000)  # not consistent with the previous candidate
     g.check(5005)  # confirms 5000 -> accepted
     assert g.newest == 5005
 
 
 def test_travel_odometer_and_resolver():
-    od = C.TravelOdometer()
+    od = TravelOdometer()
     for k in range(11):
         assert od.add(k * NS, [3.0 * k, 4.0 * k, 0.0])
     assert not od.add(5 * NS, [0, 0, 0])
     assert od.at(5 * NS) == pytest.approx(25.0) and od.at(int(5.5 * NS)) == pytest.approx(27.5)
     assert od.at(11 * NS) is None
     clock = FakeClock()
-    res = C.TravelResolver(ros_cfg(travel_wait_s=3.0), clock)
+    res = TravelResolver(ros_cfg(travel_wait_s=3.0), clock)
     for k in range(11):
         res.add_odometry(k * NS + 10 * NS, geo.make_T(t=[3.0 * k, 4.0 * k, 0.0]))
 
@@ -325,13 +333,13 @@ def test_travel_odometer_and_resolver():
 
 def test_sequencer_orders_ids_waits_for_gaps_and_drops_duplicates():
     clock = FakeClock()
-    seq = C.SubmapSequencer(window=3, timeout_s=5.0, clock=clock)
+    seq = SubmapSequencer(window=3, timeout_s=5.0, clock=clock)
     seq.push(0, "a")
     seq.push(2, "c")
     assert seq.pop() == "a" and seq.pop() is None  # 1 missing: wait
     seq.push(1, "b")
     assert seq.pop() == "b" and seq.pop() == "c"
-    with pytest.raises(C.BadMessage, match="duplicate_id"):
+    with pytest.raises(BadMessage, match="duplicate_id"):
         seq.push(2, "again")
     seq.push(5, "f")
     assert seq.pop() is None
@@ -345,7 +353,7 @@ def test_sequencer_orders_ids_waits_for_gaps_and_drops_duplicates():
 def test_backend_core_waits_for_submaps_and_publishes_every_centre():
     cfg, ros = PipelineConfig(), ros_cfg(path_stride_s=1.0)
     counters = Counters()
-    core = C.BackendCore(cfg, ros, counters)
+    core = BackendCore(cfg, ros, counters)
     for k in range(60):
         core.add_odometry(odom_msg(T0 + k * NS, geo.make_T(t=[2.0 * k, 0.0, -50.0])))
     subs = [Submap(i, T0 + 10 * i * NS, geo.make_T(t=[20.0 * i, 0.0, -50.0]), T0, T0,
@@ -398,7 +406,7 @@ def test_detector_core_processes_in_id_order():
         return SubmapFeatures(s.points[:16].copy(), np.ones(16, np.float32), d / np.linalg.norm(d, axis=1)[:, None])
 
     cfg = PipelineConfig()
-    core = C.DetectorCore(cfg, ros_cfg(), embed, Counters())
+    core = DetectorCore(cfg, ros_cfg(), embed, Counters())
     for k in range(50):
         core.add_odometry(odom_msg(T0 + k * NS, geo.make_T(t=[2.0 * k, 0.0, -50.0])))
     subs = [Submap(i, T0 + 10 * i * NS, geo.make_T(t=[20.0 * i, 0.0, -50.0]), T0, T0,
@@ -410,7 +418,7 @@ def test_detector_core_processes_in_id_order():
         core.process(sm)
     assert seen == [0, 1, 2, 3]
     assert core.detector.submap(3).travelled_m == pytest.approx(60.0)
-    with pytest.raises(C.BadMessage, match="duplicate_id"):  # the same submap again
+    with pytest.raises(BadMessage, match="duplicate_id"):  # the same submap again
         core.add_submap(M.submap_msg(subs[2]))
     # the builder restarted: id 0 again, stamped later -> a new detector session
     core.add_submap(M.submap_msg(replace(subs[0], stamp_ns=T0 + 45 * NS)))
@@ -434,18 +442,18 @@ def test_counters_throttle_and_diagnostics_round_trip():
 
 
 def test_parameter_specs_cover_the_config_and_the_docs_table():
-    specs = {name: (default, help_text) for name, default, help_text, _ in C.parameter_specs()}
+    specs = {name: (default, help_text) for name, default, help_text, _ in parameter_specs()}
     flat = flatten(PipelineConfig())
     assert set(flat) <= set(specs) and all(specs[k][0] == v for k, v in flat.items())
     assert all(help_text for _, help_text in specs.values()), "every parameter needs a description"
-    assert {k for k in specs if k.startswith("ros.")} == {f"ros.{k}" for k in flatten(C.RosConfig())}
-    assert C.constraint_text(PipelineConfig, "embedding.device") == "one of cpu, cuda"
-    assert C.constraint_text(PipelineConfig, "submaps.spacing_m") == ">= 1.0"
-    table = C.params_markdown_table()
+    assert {k for k in specs if k.startswith("ros.")} == {f"ros.{k}" for k in flatten(RosConfig())}
+    assert constraint_text(PipelineConfig, "embedding.device") == "one of cpu, cuda"
+    assert constraint_text(PipelineConfig, "submaps.spacing_m") == ">= 1.0"
+    table = params_markdown_table()
     assert all(f"`{k}`" in table for k in specs)
 
 
 def test_typestore_has_every_type_the_nodes_use():
-    for t in (C.POINTCLOUD2, C.ODOMETRY, C.TF_MESSAGE, C.SUBMAP, C.LOOP_CLOSURE, "nav_msgs/msg/Path",
+    for t in (POINTCLOUD2, ODOMETRY, TF_MESSAGE, SUBMAP, LOOP_CLOSURE, "nav_msgs/msg/Path",
               "geometry_msgs/msg/PoseArray", "diagnostic_msgs/msg/DiagnosticArray", "rosgraph_msgs/msg/Clock"):
         assert t in typestore().types

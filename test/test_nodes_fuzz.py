@@ -11,8 +11,10 @@ from conftest import ROOT, ros_env
 from helpers.ros_fuzz import MAX_POINTS, ODOM, PINGS, fuzz_stream
 from bathy_lc_ros.config.pipeline import PipelineConfig
 from bathy_lc_ros.config.submaps import SubmapConfig
-from bathy_lc_ros.nodes import common as C
+from bathy_lc_ros.nodes.builder_core import BuilderCore
 from bathy_lc_ros.nodes.diagnostics import Counters
+from bathy_lc_ros.nodes.params import RosConfig
+from bathy_lc_ros.nodes.validation import ODOMETRY, POINTCLOUD2, BadMessage, decode
 
 CONTENT_REASONS = {"decode", "bad_cloud", "empty", "too_large", "wrong_frame", "bad_stamp", "bad_quaternion",
                    "unnormalised_quaternion", "nan_pose"}
@@ -31,11 +33,11 @@ def feed(core, counters, stream):
         counters.inc(f"received.{stream_name}")
         try:
             if topic == PINGS:
-                core.add_ping(C.decode(raw, C.POINTCLOUD2))
+                core.add_ping(decode(raw, POINTCLOUD2))
             else:
-                core.add_odometry(C.decode(raw, C.ODOMETRY))
+                core.add_odometry(decode(raw, ODOMETRY))
                 counters.inc("processed.odom")
-        except C.BadMessage as exc:
+        except BadMessage as exc:
             counters.bad(stream_name, exc.reason, exc.detail)
         core.step()
     return sent
@@ -55,7 +57,7 @@ def test_thousands_of_malformed_messages_in_process():
             "nan_pose", "wrong_frame", "bad_stamp"} <= set(content), content
     counters = Counters()
     cfg = replace(PipelineConfig(), submaps=SMALL)
-    core = C.BuilderCore(cfg, replace(C.RosConfig(), max_ping_points=MAX_POINTS), counters, tf_available=False)
+    core = BuilderCore(cfg, replace(RosConfig(), max_ping_points=MAX_POINTS), counters, tf_available=False)
     t0 = time.perf_counter()
     sent = feed(core, counters, stream)
     dt = time.perf_counter() - t0
@@ -99,7 +101,7 @@ def test_running_submap_builder_survives_and_reports_on_diagnostics(tmp_path):
     from sensor_msgs.msg import PointCloud2
 
     from bathy_lc_msgs.msg import Submap as SubmapMsg
-    from bathy_lc_ros.nodes.common import qos_diagnostics, qos_sensor, qos_submaps
+    from bathy_lc_ros.nodes.qos import qos_diagnostics, qos_sensor, qos_submaps
 
     domain = 63
     params = tmp_path / "fuzz.yaml"
@@ -149,9 +151,9 @@ def test_running_submap_builder_survives_and_reports_on_diagnostics(tmp_path):
         t1 = T0 + (len(stream) // 10 + 100) * NS
         for k in range(600):
             s = t1 + k * NS // 10
-            clean.append((ODOM, serialize(_valid_odom(s), C.ODOMETRY)))
+            clean.append((ODOM, serialize(_valid_odom(s), ODOMETRY)))
             if k % 5 == 0:
-                clean.append((PINGS, serialize(_valid_ping(rng, s), C.POINTCLOUD2)))
+                clean.append((PINGS, serialize(_valid_ping(rng, s), POINTCLOUD2)))
         for i, (topic, raw) in enumerate(clean):
             pubs[topic].publish(raw)
             if i % 100 == 99:

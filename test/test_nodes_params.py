@@ -9,7 +9,8 @@ import pytest
 
 from bathy_lc_ros.config.base import ConfigError, flatten
 from bathy_lc_ros.config.pipeline import PipelineConfig, load_pipeline_config, ros_params_yaml
-from bathy_lc_ros.nodes import common as C
+from bathy_lc_ros.nodes.params import RosConfig, declare_parameters
+from bathy_lc_ros.nodes.params_docs import params_markdown_table
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = ROOT / "launch_scripts" / "params" / "default.yaml"
@@ -41,15 +42,15 @@ def test_default_params_file_is_in_sync_with_the_config():
 
 def test_docs_parameter_table_is_generated_from_describe():
     text = DOCS.read_text()
-    assert C.params_markdown_table() in text, ("regenerate the table in docs/ros.md: "
-                                               "python -m bathy_lc_ros.nodes.common")
+    assert params_markdown_table() in text, ("regenerate the table in docs/ros.md: "
+                                             "python -m bathy_lc_ros.nodes.params_docs")
 
 
 def test_declared_parameters_have_typed_defaults_and_descriptions(context):
     node = make_node(context)
     try:
-        p = C.declare_parameters(node)
-        assert p.pipeline == PipelineConfig() and p.ros == C.RosConfig()
+        p = declare_parameters(node)
+        assert p.pipeline == PipelineConfig() and p.ros == RosConfig()
         for name, value in flatten(PipelineConfig()).items():
             got = node.get_parameter(name).value
             assert (list(got) if not isinstance(got, (str, bool, int, float)) else got) == value, name
@@ -68,7 +69,7 @@ def test_params_file_and_overrides(context, tmp_path):
                      "-p", "detection.matching.min_matches:=5", "-p", "frames.sonar_extrinsic:=[1,2,3,0,0,0]",
                      "-p", "use_sim_time:=true")
     try:
-        p = C.declare_parameters(node)
+        p = declare_parameters(node)
         assert p.pipeline.submaps.spacing_m == 40.0 and isinstance(p.pipeline.submaps.spacing_m, float)
         assert p.pipeline.detection.matching.min_matches == 5
         assert p.pipeline.frames.sonar_extrinsic == (1.0, 2.0, 3.0, 0.0, 0.0, 0.0)
@@ -90,7 +91,7 @@ def test_bad_values_raise_a_config_error_naming_the_key(context, arg, key):
     node = make_node(context, "-p", arg)
     try:
         with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-            C.declare_parameters(node)
+            declare_parameters(node)
     finally:
         node.destroy_node()
 

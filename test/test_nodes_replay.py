@@ -40,7 +40,7 @@ from sensor_msgs.msg import PointCloud2
 from tf2_msgs.msg import TFMessage
 from rosgraph_msgs.msg import Clock
 from bathy_lc_ros.io.typestore import deserialize, serialize
-from bathy_lc_ros.nodes.common import qos_sensor, qos_tf_static
+from bathy_lc_ros.nodes.qos import qos_sensor, qos_tf_static
 rclpy.init()
 n = rclpy.create_node("recorder")
 last = [None]

@@ -28,10 +28,13 @@ from rclpy.node import Node
 
 from ..io import messages as M
 from ..io.typestore import serialize
-from .common import (LOOP_CLOSURE, ODOMETRY, SUBMAP, TF_MESSAGE, BackendCore, BadMessage, Worker, decode,
-                     declare_parameters, qos_latched, qos_sensor, qos_submaps, qos_tf, spin_node)
+from .backend_core import BackendCore
 from .diagnostics import Counters, DiagnosticsPublisher
+from .params import declare_parameters
+from .qos import qos_latched, qos_sensor, qos_submaps, qos_tf
+from .runtime import Worker, spin_node
 from .submap_builder import tf_message_type
+from .validation import LOOP_CLOSURE, ODOMETRY, SUBMAP, TF_MESSAGE, BadMessage, decode
 
 PATH = "nav_msgs/msg/Path"
 POSE_ARRAY = "geometry_msgs/msg/PoseArray"

@@ -23,9 +23,12 @@ from rclpy.node import Node
 
 from ..io import messages as M
 from ..io.typestore import serialize
-from .common import (LOOP_CLOSURE, ODOMETRY, SUBMAP, BadMessage, DetectorCore, Worker, decode, declare_parameters,
-                     qos_sensor, qos_submaps, spin_node)
+from .detector_core import DetectorCore
 from .diagnostics import Counters, DiagnosticsPublisher
+from .params import declare_parameters
+from .qos import qos_sensor, qos_submaps
+from .runtime import Worker, spin_node
+from .validation import LOOP_CLOSURE, ODOMETRY, SUBMAP, BadMessage, decode
 
 
 class DetectorNode(Node):

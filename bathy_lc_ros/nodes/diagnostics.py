@@ -134,7 +134,7 @@ class DiagnosticsPublisher:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.clock import Clock, ClockType
 
-        from .common import qos_diagnostics
+        from .qos import qos_diagnostics
 
         self.node, self.counters = node, counters
         self.name = f"{node.get_name()}: bathy_lc_ros"

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 
-from .common import _quiet_signals, _user_errors
+from .runtime import quiet_signals, user_errors
 
 
 def ros_args(params_file=None, weights=None, use_sim_time: bool = False, extra: list[str] | None = None) -> list[str]:
@@ -49,11 +49,11 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"bathy-lc live: error: bad parameter: {exc}", file=sys.stderr)
         rc = 2
-    except _user_errors() as exc:
+    except user_errors() as exc:
         print(f"bathy-lc live: error: {exc}", file=sys.stderr)
         rc = 2
     finally:
-        _quiet_signals()
+        quiet_signals()
         for n in reversed(nodes):
             n.destroy_node()
         rclpy.try_shutdown()

@@ -19,7 +19,8 @@ from pathlib import Path
 from ..io import messages as M
 from ..io.bags import BagError, BagReader
 from ..io.typestore import serialize
-from .common import NS, qos_sensor, qos_submaps, qos_tf_static
+from .qos import qos_sensor, qos_submaps, qos_tf_static
+from .validation import NS
 
 CLOCK = "rosgraph_msgs/msg/Clock"
 

@@ -28,9 +28,12 @@ from rclpy.node import Node
 
 from ..io import messages as M
 from ..io.typestore import serialize
-from .common import (ODOMETRY, POINTCLOUD2, SUBMAP, TF_MESSAGE, BadMessage, BuilderCore, Worker, decode,
-                     declare_parameters, qos_sensor, qos_submaps, qos_tf_static, spin_node)
+from .builder_core import BuilderCore
 from .diagnostics import Counters, DiagnosticsPublisher
+from .params import declare_parameters
+from .qos import qos_sensor, qos_submaps, qos_tf_static
+from .runtime import Worker, spin_node
+from .validation import ODOMETRY, POINTCLOUD2, SUBMAP, TF_MESSAGE, BadMessage, decode
 
 
 def tf_message_type():

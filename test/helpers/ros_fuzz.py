@@ -14,7 +14,7 @@ import numpy as np
 from bathy_lc_ros import geometry as geo
 from bathy_lc_ros.io import messages as M
 from bathy_lc_ros.io.typestore import serialize
-from bathy_lc_ros.nodes.common import ODOMETRY, POINTCLOUD2, BadMessage, check_odometry, check_ping, decode
+from bathy_lc_ros.nodes.validation import ODOMETRY, POINTCLOUD2, BadMessage, check_odometry, check_ping, decode
 
 NS = 10**9
 T0 = 1_700_000_000 * NS

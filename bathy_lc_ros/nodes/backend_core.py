@@ -1,0 +1,168 @@
+"""The back-end node's logic without ROS: submaps + loop closures (+ DR) → pose graph → corrected path."""
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from ..config.pipeline import PipelineConfig
+from ..types import LoopClosure, Submap, Trajectory
+from .params import RosConfig
+from .sequencing import SubmapSequencer, restarted
+from .travel import TravelResolver
+from .validation import NS, BadMessage, check_loop_closure, check_odometry, check_submap
+
+
+class BackendCore:
+    """Submaps + loop closures (+ DR) → iSAM2 pose graph → corrected path, submap poses, map → odom.
+
+    Closures whose submaps have not arrived yet wait (at most ``ros.closure_wait``); a closure naming a
+    submap id that can no longer arrive (below the newest one in the graph and absent) is rejected.
+    """
+
+    def __init__(self, cfg: PipelineConfig, ros: RosConfig, counters, clock=time.monotonic):
+        self.cfg, self.ros, self.counters = cfg, ros, counters
+        self.travel = TravelResolver(ros, clock)
+        self.sequencer = SubmapSequencer(ros.reorder_window, ros.reorder_timeout_s, clock)
+        self._new_session()
+        self._head = None
+
+    def _new_session(self, why: str = "") -> None:
+        """A fresh graph. ``why='back'`` (time went back): forget the DR trajectory, keep waiting closures (ids
+        keep growing); ``why='restart'`` (the builder restarted, ids start again): keep the DR, drop the closures
+        waiting for the old ids."""
+        from ..backend import PoseGraph
+
+        self.graph = PoseGraph(self.cfg.backend)
+        self.submaps: dict[int, Submap] = {}
+        self.order: list[int] = []
+        self.closures: list[LoopClosure] = []
+        if why != "back":
+            self.pending: deque[LoopClosure] = deque()
+        if why != "restart":
+            self.dr_stamps: list[int] = []  # DR decimated to ros.path_stride_s (the kept samples)
+            self.dr_poses: list[np.ndarray] = []
+            self.dr_tail: tuple[int, np.ndarray] | None = None  # the newest sample when not kept
+        self.version = getattr(self, "version", 0) + 1  # bumped on every graph change
+
+    # ---- intake
+    def add_submap(self, msg: Any) -> None:
+        sm, travelled = check_submap(msg, self.cfg.frames.odom)
+        sm.points = sm.points[:0]  # the back-end needs poses only
+        last = self.submaps[self.order[-1]].stamp_ns if self.order else None
+        restart = restarted(self.sequencer, sm.id, sm.stamp_ns, last)
+        if restart:
+            self.sequencer = SubmapSequencer(self.ros.reorder_window, self.ros.reorder_timeout_s, self.sequencer.clock)
+        self.sequencer.push(sm.id, (sm, travelled, restart))
+
+    def add_odometry(self, msg: Any) -> None:
+        stamp, T = check_odometry(msg, self.cfg.frames.odom, self.cfg.frames.base)
+        if not self.travel.add_odometry(stamp, T):
+            raise BadMessage("out_of_order", f"odometry at {stamp} ns not after the previous one")
+        # decimated as `process` does: a sample >= path_stride_s after the last kept one, plus the newest
+        if not self.dr_stamps or stamp - self.dr_stamps[-1] >= self.ros.path_stride_s * NS:
+            self.dr_stamps.append(stamp)
+            self.dr_poses.append(T)
+            self.dr_tail = None
+        else:
+            self.dr_tail = (stamp, T)
+
+    def add_loop_closure(self, msg: Any) -> None:
+        lc = check_loop_closure(msg, self.cfg.frames.odom)
+        if len(self.pending) >= self.ros.closure_wait:
+            old = self.pending.popleft()
+            self.counters.bad("loop_closures", "queue_overflow", f"closure {old.source_id}->{old.target_id} dropped: "
+                                                                 f"{self.ros.closure_wait} wait for their submaps")
+        self.pending.append(lc)
+
+    @property
+    def queued(self) -> int:
+        return len(self.sequencer) + (self._head is not None)
+
+    # ---- processing
+    def step(self) -> bool:
+        """Add the ready submaps and closures to the graph; True if the estimate changed."""
+        changed = False
+        while True:
+            if self._head is None:
+                item = self.sequencer.pop()
+                if item is None:
+                    break
+                sm, travelled, restart = item
+                back = bool(self.order) and sm.stamp_ns <= self.submaps[self.order[-1]].stamp_ns
+                if back:  # time went back (a new mission): travelled distances start afresh
+                    self.travel.reset()
+                renew = "back" if back else ("restart" if restart and self.order else "")
+                self._head = (sm, travelled, renew)
+            sm, travelled, renew = self._head
+            if self.travel.resolve(sm, travelled) is None:
+                break
+            self._head = None
+            if renew:
+                self._new_session(renew)
+                self.counters.inc("session_resets")
+            try:
+                self.graph.add_submap(sm.id, sm.stamp_ns, sm.T_odom_submap, travelled_m=sm.travelled_m)
+            except (ValueError, RuntimeError) as exc:
+                self.counters.bad("submaps", "rejected", str(exc))
+                continue
+            self.submaps[sm.id] = sm
+            self.order.append(sm.id)
+            self.counters.inc("processed.submaps")
+            changed = True
+            changed |= self._closures()
+        changed |= self._closures()
+        if changed:
+            self.version += 1
+        return changed
+
+    def _closures(self) -> bool:
+        changed, keep = False, deque()
+        newest = self.order[-1] if self.order else -1
+        while self.pending:
+            lc = self.pending.popleft()
+            known = lc.source_id in self.submaps and lc.target_id in self.submaps
+            if not known and max(lc.source_id, lc.target_id) > newest:
+                keep.append(lc)  # wait for the submap
+                continue
+            if self.graph.add_loop_closure(lc):
+                self.closures.append(lc)
+                self.counters.inc("processed.loop_closures")
+                changed = True
+            else:
+                reasons = self.graph.stats["closures_rejected"]
+                self.counters.bad("loop_closures", "rejected", f"closure {lc.source_id}->{lc.target_id} rejected by "
+                                                               f"the pose graph ({dict(reasons)})")
+        self.pending = keep
+        return changed
+
+    # ---- outputs
+    def submap_poses(self) -> tuple[list[int], list[np.ndarray]]:
+        poses = self.graph.optimized_poses() if self.order else {}
+        ids = sorted(poses)
+        return ids, [poses[i] for i in ids]
+
+    def path(self) -> Trajectory:
+        """Corrected DR (decimated) merged with every submap centre's optimised pose (as `process` writes)."""
+        ids, submap_poses = self.submap_poses()
+        by_stamp: dict[int, np.ndarray] = {}
+        if self.dr_stamps and self.order:
+            dr_stamps, dr_poses = list(self.dr_stamps), list(self.dr_poses)
+            if self.dr_tail is not None:
+                dr_stamps.append(self.dr_tail[0])
+                dr_poses.append(self.dr_tail[1])
+            dr = Trajectory(np.asarray(dr_stamps, dtype=np.int64), np.asarray(dr_poses))
+            cor = self.graph.corrected_trajectory(dr)
+            by_stamp.update({int(s): T for s, T in zip(cor.stamps_ns, cor.poses)})
+        for i, T in zip(ids, submap_poses):
+            by_stamp[int(self.submaps[i].stamp_ns)] = T
+        stamps = np.array(sorted(by_stamp), dtype=np.int64)
+        return Trajectory(stamps, np.array([by_stamp[int(s)] for s in stamps]).reshape(-1, 4, 4))
+
+    def latest_stamp(self) -> int:
+        s = [self.dr_tail[0] if self.dr_tail is not None else self.dr_stamps[-1]] if self.dr_stamps else []
+        if self.order:
+            s.append(self.submaps[self.order[-1]].stamp_ns)
+        return max(s) if s else 0

@@ -1,0 +1,60 @@
+"""Submaps released in id order (gaps waited for, then skipped) and builder restarts detected."""
+from __future__ import annotations
+
+import heapq
+import time
+from typing import Any, Callable
+
+from .validation import BadMessage
+
+
+class SubmapSequencer:
+    """Releases submaps strictly in increasing id order.
+
+    The next id after ``n`` is ``n + 1``; a submap after a gap waits until the gap fills, or until
+    ``window`` submaps wait or the oldest waited ``timeout_s`` (then the gap is skipped, counted as missing).
+    Ids at or below the last released one are duplicates.
+    """
+
+    def __init__(self, window: int = 100, timeout_s: float = 5.0, clock: Callable[[], float] = time.monotonic):
+        self.window, self.timeout_s, self.clock = int(window), float(timeout_s), clock
+        self._heap: list[tuple[int, float, int, Any]] = []
+        self._ids: set[int] = set()
+        self._seq = 0
+        self.last_id: int | None = None
+        self.missing = 0
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+    def push(self, submap_id: int, item: Any) -> None:
+        if (self.last_id is not None and submap_id <= self.last_id) or submap_id in self._ids:
+            raise BadMessage("duplicate_id", f"submap {submap_id} already received (last in order: {self.last_id})")
+        self._seq += 1
+        heapq.heappush(self._heap, (submap_id, self.clock(), self._seq, item))
+        self._ids.add(submap_id)
+
+    def pop(self) -> Any | None:
+        if not self._heap:
+            return None
+        sid, t, _, item = self._heap[0]
+        ready = (self.last_id is None or sid == self.last_id + 1 or len(self._heap) > self.window
+                 or self.clock() - min(h[1] for h in self._heap) >= self.timeout_s)
+        if not ready:
+            return None
+        heapq.heappop(self._heap)
+        self._ids.discard(sid)
+        if self.last_id is not None:
+            self.missing += sid - self.last_id - 1
+        self.last_id = sid
+        return item
+
+    def peek_id(self) -> int | None:
+        return self._heap[0][0] if self._heap else None
+
+
+def restarted(sequencer: SubmapSequencer, submap_id: int, stamp_ns: int, last_stamp: int | None) -> bool:
+    """A submap id at or below the last one but stamped after the last submap: the builder restarted (its ids
+    start again while time goes on). The caller starts a new session with a fresh sequencer."""
+    return (sequencer.last_id is not None and submap_id <= sequencer.last_id and last_stamp is not None
+            and stamp_ns > last_stamp)
