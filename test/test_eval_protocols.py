@@ -68,13 +68,13 @@ def mission_bag(mission, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def data(mission):
-    from bathy_lc_ros.evaluation.protocol_paper import MissionData
+    from bathy_lc_ros.evaluation.protocol_paper.mission_data import MissionData
     return MissionData.from_mission(mission)
 
 
 @pytest.fixture(scope="module")
 def test_set(data):
-    from bathy_lc_ros.evaluation.protocol_paper import build_test_set
+    from bathy_lc_ros.evaluation.protocol_paper.pairs import build_test_set
     return build_test_set(data, small_eval_config())
 
 
@@ -94,7 +94,8 @@ def test_evaluation_config_yaml(tmp_path):
 # ---------------------------------------------------------------- paper protocol
 
 def test_revisit_pings_from_sidecar_and_geometry(mission, data):
-    from bathy_lc_ros.evaluation.protocol_paper import MissionData, revisit_pings
+    from bathy_lc_ros.evaluation.protocol_paper.mission_data import MissionData
+    from bathy_lc_ros.evaluation.protocol_paper.revisit import revisit_pings
     cfg = small_eval_config().paper.revisit
     mask, src = revisit_pings(data, cfg)
     assert "intervals" in src and np.array_equal(mask, np.asarray(mission.is_revisit))
@@ -126,7 +127,7 @@ def test_paper_test_set(test_set):
 
 
 def test_paper_protocol_ours_oracle_and_dr(data, test_set):
-    from bathy_lc_ros.evaluation.protocol_paper import run_paper_protocol
+    from bathy_lc_ros.evaluation.protocol_paper.runner import run_paper_protocol
     cfg = small_eval_config()
     r = run_paper_protocol(data, cfg, ("ours", "dr"), embed=oracle_embed(data.gt), test_set=test_set)
     m = r.summary["methods"]
@@ -143,7 +144,9 @@ def test_paper_protocol_ours_oracle_and_dr(data, test_set):
 
 
 def test_paper_protocol_baselines(data, test_set, mission):
-    from bathy_lc_ros.evaluation.protocol_paper import MissionData, run_paper_protocol, train_bow
+    from bathy_lc_ros.evaluation.protocol_paper.bow_training import train_bow
+    from bathy_lc_ros.evaluation.protocol_paper.mission_data import MissionData
+    from bathy_lc_ros.evaluation.protocol_paper.runner import run_paper_protocol
     cfg = replace(small_eval_config(), paper=replace(small_eval_config().paper, max_positives=4))
     ts = test_set
     few = type(ts)(ts.clouds, [p for p in ts.pairs if p.index % 3 == 0], ts.revisit_mask, ts.revisit_source,

@@ -104,8 +104,9 @@ def run(args) -> int:
         except WeightsNotFoundError as exc:
             raise UserError(f"method 'ours' needs network weights: {exc}; pass --weights FILE, or leave 'ours' "
                             f"out of --methods (e.g. --methods bow,fpfh,dr --protocol paper)") from None
-    from ..evaluation.protocol_paper import (MissionData, check_training_missions, load_sidecar, run_paper_protocol,
-                                             simulated_training_missions, train_bow)
+    from ..evaluation.protocol_paper.bow_training import check_training_missions, simulated_training_missions, train_bow
+    from ..evaluation.protocol_paper.mission_data import MissionData, load_sidecar
+    from ..evaluation.protocol_paper.runner import run_paper_protocol
     from ..evaluation.report import print_summary, run_meta, write_report
 
     sidecar = load_sidecar(bag)

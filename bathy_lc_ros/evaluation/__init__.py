@@ -7,7 +7,8 @@ Public API (heavy modules are imported lazily by the command):
   cosine_similarity
 - :mod:`.ground_truth`: read_ground_truth, interpolate_poses, GroundTruth, true_relative_pose, overlap_fraction,
   footprint_iou, submap_overlap, revisit_mask_from_gt, GroundTruthError
-- :mod:`.protocol_paper`: MissionData, build_test_set, run_paper_protocol, train_bow, PAPER (the paper's numbers)
+- :mod:`.protocol_paper` (a module per stage): MissionData, build_test_set, run_paper_protocol, train_bow, PAPER
+  (the paper's numbers)
 - :mod:`.protocol_online`: run_online_protocol, evaluate_online, RecordingPipeline
 - :mod:`.baselines`: harris3d, shot, bow, fpfh
 - :mod:`.report`: write_report, results_markdown; :mod:`.figures`

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .protocol_paper import PAPER  # noqa: E402
+from .protocol_paper.summary import PAPER  # noqa: E402
 
 COLORS = {"ours": "tab:red", "bow": "tab:green", "fpfh": "tab:purple", "dr": "tab:blue"}
 LABELS = {"ours": "ours (learned)", "bow": "Harris3D+SHOT+BoW (Suresh 2020)", "fpfh": "FPFH+RANSAC", "dr": "DR only"}

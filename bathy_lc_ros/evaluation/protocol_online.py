@@ -28,7 +28,7 @@ from ..pipeline import OfflinePipeline, PipelineResult
 from ..types import LoopClosure, Submap, SubmapFeatures
 from .ground_truth import GroundTruth, overlap_fraction, place, read_ground_truth
 from .metrics import ate, precision_recall_curve, relative_pose_error, summarize
-from .protocol_paper import consistency_of
+from .protocol_paper.runner import consistency_of
 
 log = logging.getLogger(__name__)
 

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..config.base import dump_yaml
-from .protocol_paper import PAPER
+from .protocol_paper.summary import PAPER
 
 FIGURES = "figures"
 
