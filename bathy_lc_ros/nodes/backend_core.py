@@ -10,7 +10,7 @@ import numpy as np
 from ..config.pipeline import PipelineConfig
 from ..types import LoopClosure, Submap, Trajectory
 from .params import RosConfig
-from .sequencing import SubmapSequencer, restarted
+from .sequencing import SubmapSequencer, push_submap
 from .travel import TravelResolver
 from .validation import NS, BadMessage, check_loop_closure, check_odometry, check_submap
 
@@ -52,10 +52,7 @@ class BackendCore:
         sm, travelled = check_submap(msg, self.cfg.frames.odom)
         sm.points = sm.points[:0]  # the back-end needs poses only
         last = self.submaps[self.order[-1]].stamp_ns if self.order else None
-        restart = restarted(self.sequencer, sm.id, sm.stamp_ns, last)
-        if restart:
-            self.sequencer = SubmapSequencer(self.ros.reorder_window, self.ros.reorder_timeout_s, self.sequencer.clock)
-        self.sequencer.push(sm.id, (sm, travelled, restart))
+        self.sequencer = push_submap(self.sequencer, sm, travelled, last)
 
     def add_odometry(self, msg: Any) -> None:
         stamp, T = check_odometry(msg, self.cfg.frames.odom, self.cfg.frames.base)

@@ -7,7 +7,7 @@ from typing import Any
 from ..config.pipeline import PipelineConfig
 from ..types import LoopClosure, Submap
 from .params import RosConfig
-from .sequencing import SubmapSequencer, restarted
+from .sequencing import SubmapSequencer, push_submap
 from .travel import TravelResolver
 from .validation import BadMessage, check_odometry, check_submap
 
@@ -33,10 +33,7 @@ class DetectorCore:
 
     def add_submap(self, msg: Any) -> None:
         sm, travelled = check_submap(msg, self.cfg.frames.odom)
-        restart = restarted(self.sequencer, sm.id, sm.stamp_ns, self._last_stamp)
-        if restart:
-            self.sequencer = SubmapSequencer(self.ros.reorder_window, self.ros.reorder_timeout_s, self.sequencer.clock)
-        self.sequencer.push(sm.id, (sm, travelled, restart))
+        self.sequencer = push_submap(self.sequencer, sm, travelled, self._last_stamp)
 
     def add_odometry(self, msg: Any) -> None:
         stamp, T = check_odometry(msg, self.cfg.frames.odom, self.cfg.frames.base)

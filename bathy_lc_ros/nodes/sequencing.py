@@ -1,10 +1,11 @@
-"""Submaps released in id order (gaps waited for, then skipped) and builder restarts detected."""
+"""Submaps queued and released in id order (gaps waited for, then skipped); builder restarts detected."""
 from __future__ import annotations
 
 import heapq
 import time
 from typing import Any, Callable
 
+from ..types import Submap
 from .validation import BadMessage
 
 
@@ -53,8 +54,17 @@ class SubmapSequencer:
         return self._heap[0][0] if self._heap else None
 
 
-def restarted(sequencer: SubmapSequencer, submap_id: int, stamp_ns: int, last_stamp: int | None) -> bool:
-    """A submap id at or below the last one but stamped after the last submap: the builder restarted (its ids
-    start again while time goes on). The caller starts a new session with a fresh sequencer."""
-    return (sequencer.last_id is not None and submap_id <= sequencer.last_id and last_stamp is not None
-            and stamp_ns > last_stamp)
+def push_submap(sequencer: SubmapSequencer, sm: Submap, travelled: float | None,
+                last_stamp: int | None) -> SubmapSequencer:
+    """Queue ``(sm, travelled, restart)`` → the sequencer to use from now on.
+
+    ``restart``: an id at or below the last one but stamped after the last submap (``last_stamp``) means the
+    builder restarted (its ids start again while time goes on); the submap then goes to a fresh sequencer and
+    the caller starts a new session when it pops it.
+    """
+    restart = (sequencer.last_id is not None and sm.id <= sequencer.last_id and last_stamp is not None
+               and sm.stamp_ns > last_stamp)
+    if restart:
+        sequencer = SubmapSequencer(sequencer.window, sequencer.timeout_s, sequencer.clock)
+    sequencer.push(sm.id, (sm, travelled, restart))
+    return sequencer
