@@ -94,17 +94,28 @@ def R_to_rpy(R: ArrayLike) -> np.ndarray:
 
 
 def quat_to_R(q: ArrayLike) -> np.ndarray:
-    """(x, y, z, w) quaternion → rotation matrix; normalises; raises on a zero/non-finite quaternion."""
+    """(x, y, z, w) quaternion(s) (..., 4) → rotation matrices (..., 3, 3); normalises; raises on a
+    zero/non-finite quaternion (check batches with :func:`valid_quats` first)."""
     q = np.asarray(q, dtype=float)
-    n = np.linalg.norm(q)
-    if not np.isfinite(n) or n < 1e-9:
-        raise ValueError(f"invalid quaternion {q.tolist()}: zero or non-finite norm")
-    x, y, z, w = q / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"quaternion(s) must have shape (..., 4), got {q.shape}")
+    n = np.linalg.norm(q, axis=-1)
+    if not np.all(valid_quats(q, n)):
+        bad = q.reshape(-1, 4)[~valid_quats(q, n).reshape(-1)][0]
+        raise ValueError(f"invalid quaternion {bad.tolist()}: zero or non-finite norm")
+    x, y, z, w = np.moveaxis(q / n[..., None], -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def valid_quats(q: ArrayLike, norm: ArrayLike | None = None) -> np.ndarray:
+    """(..., 4) → (...) bool: finite components with a finite norm >= 1e-9 (what :func:`quat_to_R` accepts)."""
+    q = np.asarray(q, dtype=float)
+    n = np.linalg.norm(q, axis=-1) if norm is None else np.asarray(norm)
+    return np.all(np.isfinite(q), axis=-1) & np.isfinite(n) & (n >= 1e-9)
 
 
 def R_to_quat(R: ArrayLike) -> np.ndarray:

@@ -45,26 +45,49 @@ def extrinsic_from_config(frames: FramesConfig) -> np.ndarray:
     return geo.make_T(geo.rpy_to_R(roll, pitch, yaw), [x, y, z])
 
 
-def read_dr(reader: BagReader, topics: TopicsConfig, stats: InputStats) -> Trajectory:
-    """All DR poses T_odom_base, sorted by header stamp; bad ones counted and skipped."""
-    stamps, poses = [], []
-    for m in reader.messages([topics.dr_odom]):
-        try:
-            T = M.T_from_pose_msg(m.msg.pose.pose)
-            if not geo.is_rigid(T, tol=1e-4):
-                raise ValueError("non-finite pose")
-        except ValueError as exc:
-            stats.odom_bad += 1
-            stats.note(f"{topics.dr_odom}[{m.index}]: bad odometry ({exc}); skipped")
-            continue
+def odometry_arrays(reader: BagReader, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every nav_msgs/Odometry pose of ``topic`` in bag order: stamps (M,) int64, (x, y, z, qx, qy, qz, qw)
+    (M, 7) float64, and the messages' bag indices (M,)."""
+    stamps, pq, index = [], [], []
+    for m in reader.messages([topic]):
+        p, q = m.msg.pose.pose.position, m.msg.pose.pose.orientation
         stamps.append(M.stamp_ns(m.msg.header.stamp))
-        poses.append(T)
-    if not stamps:
+        pq.append((p.x, p.y, p.z, q.x, q.y, q.z, q.w))
+        index.append(m.index)
+    return (np.asarray(stamps, dtype=np.int64), np.asarray(pq, dtype=float).reshape(-1, 7),
+            np.asarray(index, dtype=np.int64))
+
+
+def poses_from_arrays(stamps: np.ndarray, pq: np.ndarray) -> tuple[np.ndarray, Trajectory]:
+    """(valid (M,) bool, Trajectory of the valid poses sorted by stamp; duplicate stamps keep the first).
+
+    Valid = finite position and a finite, non-zero quaternion (normalised here), as :func:`geometry.quat_to_R`.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        ok = np.all(np.isfinite(pq[:, :3]), axis=1) & geo.valid_quats(pq[:, 3:])
+    s, A = stamps[ok], pq[ok]
+    order = np.argsort(s, kind="stable")
+    s, A = s[order], A[order]
+    keep = np.concatenate([[True], np.diff(s) > 0]) if len(s) else np.zeros(0, dtype=bool)
+    s, A = s[keep], A[keep]
+    T = np.tile(np.eye(4), (len(s), 1, 1))
+    if len(s):
+        T[:, :3, :3] = geo.quat_to_R(A[:, 3:])
+        T[:, :3, 3] = A[:, :3]
+    return ok, Trajectory(s, T)
+
+
+def read_dr(reader: BagReader, topics: TopicsConfig, stats: InputStats) -> Trajectory:
+    """All DR poses T_odom_base, sorted by header stamp; bad ones counted, described and skipped."""
+    stamps, pq, index = odometry_arrays(reader, topics.dr_odom)
+    ok, traj = poses_from_arrays(stamps, pq)
+    for i in np.flatnonzero(~ok):
+        stats.odom_bad += 1
+        stats.note(f"{topics.dr_odom}[{index[i]}]: bad odometry (non-finite position or zero/non-finite "
+                   f"quaternion {pq[i, 3:].tolist()}); skipped")
+    if not len(traj):
         raise BagError(f"bag {reader.path}: no usable DR odometry on {topics.dr_odom}")
-    order = np.argsort(stamps, kind="stable")
-    s = np.asarray(stamps, dtype=np.int64)[order]
-    keep = np.concatenate([[True], np.diff(s) > 0])  # drop exact duplicate stamps (keep the first)
-    return Trajectory(s[keep], np.asarray(poses)[order][keep])
+    return traj
 
 
 def read_extrinsic(reader: BagReader, topics: TopicsConfig, frames: FramesConfig,

@@ -23,6 +23,18 @@ class OdometryBuffer:
         self._poses: list[np.ndarray] = []
         self._trimmed = deque()
 
+    @classmethod
+    def from_trajectory(cls, stamps_ns: np.ndarray, poses: np.ndarray, **kw) -> "OdometryBuffer":
+        """A buffer holding strictly increasing ``stamps_ns`` (M,) and finite rigid ``poses`` (M, 4, 4), loaded
+        in one go (e.g. ``read_dr``'s output, already validated: only the ordering is re-checked here)."""
+        stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+        poses = np.asarray(poses, dtype=float)
+        if poses.shape != (len(stamps_ns), 4, 4) or np.any(np.diff(stamps_ns) <= 0):
+            raise ValueError("from_trajectory needs strictly increasing stamps and (M, 4, 4) poses")
+        buf = cls(**kw)
+        buf._stamps, buf._poses = stamps_ns.tolist(), list(poses)
+        return buf
+
     def __len__(self) -> int:
         return len(self._stamps)
 

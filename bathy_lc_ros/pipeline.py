@@ -17,6 +17,7 @@ import numpy as np
 from .backend import PoseGraph
 from .config.pipeline import PipelineConfig
 from .detection.detector import LoopClosureDetector
+from .embed_ahead import EmbedAhead
 from .io import messages as M
 from .io.bags import BagError, BagWriter
 from .io.typestore import LOOP_CLOSURE, SUBMAP
@@ -87,12 +88,12 @@ class OfflinePipeline:
             sonar_frame = first_ping_frame(reader, cfg.topics)
             georeferenced = sonar_frame == cfg.frames.odom
             T_base_sonar = read_extrinsic(reader, cfg.topics, cfg.frames, sonar_frame)
-            dr_buf = OdometryBuffer(max_age_ns=2**62, max_gap_ns=10 * 10**9)
-            for s, T in zip(res.dr.stamps_ns, res.dr.poses):
-                dr_buf.add(int(s), T)
+            dr_buf = OdometryBuffer.from_trajectory(res.dr.stamps_ns, res.dr.poses, max_age_ns=2**62,
+                                                    max_gap_ns=10 * 10**9)
             res.timings_s["read_dr"] += time.perf_counter() - t0
             builder = SubmapBuilder(cfg.submaps, T_base_sonar=T_base_sonar)
             detector = LoopClosureDetector(cfg.detection, embed)
+            ahead = EmbedAhead(embed, background=cfg.embedding.background)
             graph = PoseGraph(cfg.backend)
             n_pings = reader.message_count(cfg.topics.pings)
             bar = _progress(n_pings, progress)
@@ -116,7 +117,9 @@ class OfflinePipeline:
                     sm = builder.add_ping(ping.stamp_ns, ping.points, T_odom_base, georeferenced=georeferenced)
                     res.timings_s["submaps"] += time.perf_counter() - t1
                     if sm is not None:
-                        self._on_submap(sm, detector, graph, writer, res, on_closure, bar)
+                        ahead.submit(sm)
+                    for done in ahead.ready():
+                        self._on_submap(done, detector, graph, writer, res, on_closure, bar)
                     t_read = time.perf_counter()
                 st = res.input_stats
                 if st.pings and st.pings_bad == st.pings:
@@ -126,12 +129,21 @@ class OfflinePipeline:
                 rest = builder.flush()
                 res.timings_s["submaps"] += time.perf_counter() - t1
                 for sm in rest:
-                    self._on_submap(sm, detector, graph, writer, res, on_closure, bar)
+                    ahead.submit(sm)
+                for done in ahead.drain():
+                    self._on_submap(done, detector, graph, writer, res, on_closure, bar)
             except KeyboardInterrupt:
                 res.interrupted = True
-                log.warning("interrupted: writing the results found so far")
+                left = ahead.abandon()
+                for sm in left:  # built but not matched yet: kept in the graph and the bag, no detection
+                    self._record_submap(sm, graph, writer, res)
+                log.warning("interrupted: writing the results found so far (%d newest submaps not matched)",
+                            len(left))
             finally:
+                ahead.close()
                 bar.close()
+                detector.stats.time_s["embed"] += ahead.time_s  # in the worker thread when background
+                res.timings_s["detection"] += ahead.time_s
             self._finish(graph, detector, writer, res)
         finally:
             if writer is not None:
@@ -142,13 +154,16 @@ class OfflinePipeline:
         res.wall_time_s = time.perf_counter() - t_start
         return res
 
-    def _on_submap(self, sm, detector, graph, writer, res, on_closure, bar) -> None:
+    def _record_submap(self, sm, graph, writer, res) -> None:
         t0 = time.perf_counter()
         graph.add_submap(sm.id, sm.stamp_ns, sm.T_odom_submap, travelled_m=sm.travelled_m)
         res.timings_s["backend"] += time.perf_counter() - t0
         res.submaps.append(sm)
         if writer is not None:
             writer.write(self.cfg.topics.submaps, sm.stamp_ns, M.submap_msg(sm, self.cfg.frames.odom), SUBMAP)
+
+    def _on_submap(self, sm, detector, graph, writer, res, on_closure, bar) -> None:
+        self._record_submap(sm, graph, writer, res)
         t0 = time.perf_counter()
         closures = detector.add_submap(sm)
         res.timings_s["detection"] += time.perf_counter() - t0

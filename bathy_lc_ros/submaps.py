@@ -55,14 +55,48 @@ def spike_mask(points: np.ndarray, k: int, min_dz: float, mad_factor: float) -> 
     return np.abs(points[:, 2] - med) <= np.maximum(min_dz, mad_factor * sigma)
 
 
+def grid_sample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of ``n`` spatially even samples of (N, 3) ``points``: a fast stand-in for FPS on 2.5-D seabed.
+
+    The xy cell size is the largest (bisection, 1 % tolerance) giving >= n occupied cells; each cell keeps the
+    point nearest its centre; surplus cells are dropped at random. O(N log N) per step vs FPS's O(N n).
+    """
+    N = len(points)
+    if n >= N:
+        return np.arange(N)
+    xy = points[:, :2] - points[:, :2].min(axis=0)
+
+    def cells(c: float) -> tuple[np.ndarray, np.ndarray]:
+        ij = np.floor(xy / c).astype(np.int64)
+        key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
+        return key, ij
+
+    extent = float(np.ptp(xy, axis=0).prod()) or 1.0
+    lo, hi = 1e-6, 2.0 * np.sqrt(extent / n) + 1e-6  # hi: too coarse (< n cells) or the full box
+    while len(np.unique(cells(hi)[0])) >= n:
+        lo, hi = hi, 2.0 * hi
+    while hi - lo > 0.01 * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if len(np.unique(cells(mid)[0])) >= n else (lo, mid)
+    key, ij = cells(lo)
+    d2 = np.sum((xy - (ij + 0.5) * lo) ** 2, axis=1)
+    order = np.lexsort((d2, key))  # by cell, nearest the cell centre first
+    first = order[np.concatenate([[True], np.diff(key[order]) != 0])]
+    if len(first) > n:
+        first = first[rng.choice(len(first), n, replace=False)]
+    return np.sort(first)
+
+
 def downsample(points: np.ndarray, cfg: SubmapConfig, rng: np.random.Generator) -> np.ndarray:
-    """Random subsample to ``presample_points``, spike filter, FPS to ``num_points``: (N, 3) -> (<= num_points, 3)."""
+    """Random subsample to ``presample_points``, spike filter, ``downsample`` to ``num_points``: (N, 3) -> (<= num_points, 3)."""
     if len(points) > cfg.presample_points:
         points = points[np.sort(rng.choice(len(points), cfg.presample_points, replace=False))]
     points = points[spike_mask(points, cfg.outlier_neighbors, cfg.outlier_min_dz_m, cfg.outlier_mad_factor)]
     if len(points) > cfg.num_points:
-        if cfg.fps:
+        if cfg.downsample == "fps":
             points = points[farthest_point_sample(points, cfg.num_points)]
+        elif cfg.downsample == "grid":
+            points = points[grid_sample(points, cfg.num_points, rng)]
         else:
             points = points[np.sort(rng.choice(len(points), cfg.num_points, replace=False))]
     return points

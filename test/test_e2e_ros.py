@@ -33,7 +33,7 @@ RATE = float(os.environ.get("BATHY_LC_E2E_RATE", "20"))  # replay speed (tiny: 0
 LIGHT = """/**:
   ros__parameters:
     submaps:
-      fps: false
+      downsample: random
     embedding:
       num_threads: 1
 """

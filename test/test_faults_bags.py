@@ -26,7 +26,7 @@ from bathy_lc_ros.io.bags import BagReader, BagWriter
 from bathy_lc_ros.io.typestore import typestore
 
 ROOT = Path(__file__).resolve().parents[1]
-FAST = {"submaps": {"num_points": 1024, "presample_points": 2048, "min_points": 1500, "fps": False}}
+FAST = {"submaps": {"num_points": 1024, "presample_points": 2048, "min_points": 1500, "downsample": "random"}}
 PC2, ODOM = "sensor_msgs/msg/PointCloud2", "nav_msgs/msg/Odometry"
 
 

@@ -9,7 +9,7 @@ from bathy_lc_ros.config.base import ConfigError, from_dict
 from bathy_lc_ros.config.learning import LearningConfig, ModelConfig
 from bathy_lc_ros.geometry import make_T, rot_z
 from bathy_lc_ros.learning.embed import SubmapEmbedder
-from bathy_lc_ros.learning.model import BathyNet, count_parameters, make_input, select_candidates
+from bathy_lc_ros.learning.model import BathyNet, count_parameters, fuse_batchnorm, make_input, select_candidates
 from bathy_lc_ros.learning.weights import WeightsError, WeightsNotFoundError, load_model, save_weights
 from bathy_lc_ros.types import Submap
 
@@ -135,3 +135,24 @@ def test_embedder(tmp_path, rng):
         SubmapEmbedder(tmp_path / "missing.safetensors")
     with pytest.raises(ValueError, match="points"):
         emb(Submap(2, 0, T, 0, 0, np.zeros((10, 3), np.float32)))
+
+
+def test_fuse_batchnorm_keeps_outputs(rng):
+    torch.manual_seed(3)
+    m = BathyNet(CFG)
+    with torch.no_grad():  # non-trivial running statistics and affine parameters
+        for bn in (x for x in m.modules() if isinstance(x, torch.nn.BatchNorm1d)):
+            bn.running_mean.uniform_(-1, 1)
+            bn.running_var.uniform_(0.5, 2)
+            bn.weight.uniform_(0.5, 1.5)
+            bn.bias.uniform_(-0.5, 0.5)
+    m.eval()
+    f = fuse_batchnorm(m)
+    assert not any(isinstance(x, torch.nn.BatchNorm1d) for x in f.modules())
+    assert any(isinstance(x, torch.nn.BatchNorm1d) for x in m.modules())  # the original is untouched
+    pts = torch.from_numpy(_disc(rng, N).astype(np.float32))[None]
+    inp = torch.cat([pts, torch.zeros(1, N, 1)], dim=-1)
+    with torch.no_grad():
+        a, b = m(inp), f(inp)
+    for x, y in zip(a, b):
+        torch.testing.assert_close(x, y, atol=1e-4, rtol=1e-4)

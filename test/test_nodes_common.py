@@ -61,7 +61,7 @@ def survey(n_pings=120, dr_per_ping=5, speed=2.0, beams=64):
 
 def small_cfg(**submap_kw) -> PipelineConfig:
     kw = dict(spacing_m=20.0, radius_m=30.0, window_m=30.0, num_points=256, presample_points=512, min_points=256,
-              fps=False)
+              downsample="random")
     kw.update(submap_kw)
     return replace(PipelineConfig(), submaps=SubmapConfig(**kw))
 

@@ -20,7 +20,7 @@ CONTENT_REASONS = {"decode", "bad_cloud", "empty", "too_large", "wrong_frame", "
                    "unnormalised_quaternion", "nan_pose"}
 STATE_REASONS = {"stale_stamp", "future_stamp", "out_of_order", "no_dr", "wrong_frame", "queue_overflow"}
 SMALL = SubmapConfig(spacing_m=20.0, radius_m=40.0, window_m=20.0, num_points=64, presample_points=128,
-                     min_points=64, fps=False)
+                     min_points=64, downsample="random")
 BUILDER = ROOT / "install" / "bathy_lc_ros" / "lib" / "bathy_lc_ros" / "submap_builder"
 
 
@@ -109,7 +109,7 @@ def test_running_submap_builder_survives_and_reports_on_diagnostics(tmp_path):
                       "".join(f"      {k}: {str(v).lower() if isinstance(v, bool) else v}\n"
                               for k, v in SMALL.__dict__.items() if k in
                               ("spacing_m", "radius_m", "window_m", "num_points", "presample_points",
-                               "min_points", "fps")) +
+                               "min_points", "downsample")) +
                       f"    ros:\n      max_ping_points: {MAX_POINTS}\n      diagnostics_period_s: 0.25\n"
                       "      tf_static_wait_s: 0.0\n      log_throttle_s: 1.0\n")
     env = ros_env(domain)

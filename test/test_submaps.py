@@ -105,3 +105,42 @@ def test_spike_filter_removes_planted_outliers_and_keeps_sloped_seabed(rng):
     assert not keep[bad].any()
     good = np.setdiff1d(np.arange(len(P)), bad)
     assert keep[good].mean() > 0.995
+
+
+def test_grid_sample_is_even_like_fps_and_exact_in_count(rng):
+    from scipy.spatial import cKDTree
+
+    from bathy_lc_ros.submaps import farthest_point_sample, grid_sample
+    # MBES-like density: a dense nadir strip plus sparse outer beams
+    P = np.concatenate([np.column_stack([rng.uniform(-100, 100, 9000), rng.normal(0, 15, 9000)]),
+                        rng.uniform(-100, 100, (4000, 2))])
+    P = np.column_stack([P, seabed(P[:, 0], P[:, 1])])
+    n = 4096
+    idx = grid_sample(P, n, np.random.default_rng(0))
+    assert len(idx) == n and len(np.unique(idx)) == n and np.all(np.diff(idx) > 0)
+    np.testing.assert_array_equal(idx, grid_sample(P, n, np.random.default_rng(0)))  # seeded
+    rnd = np.random.default_rng(0).choice(len(P), n, replace=False)
+    fps = farthest_point_sample(P, n)
+
+    def spacing(i):  # nearest-neighbour spacing: 5th percentile, and coverage: 95th percentile gap
+        S = P[i]
+        return (np.percentile(cKDTree(S).query(S, k=2)[0][:, 1], 5),
+                np.percentile(cKDTree(S).query(P)[0], 95))
+    (g5, gcov), (r5, rcov), (f5, fcov) = spacing(idx), spacing(rnd), spacing(fps)
+    assert g5 > 1.5 * r5 and gcov < 0.85 * rcov  # much more even than random ...
+    assert g5 > 0.5 * f5 and gcov < 1.15 * fcov  # ... and close to FPS
+    assert len(grid_sample(P[:100], 200, np.random.default_rng(0))) == 100  # fewer points than asked: all
+
+
+def test_odometry_buffer_from_trajectory_matches_add():
+    stamps = np.arange(5) * 10**9
+    poses = np.stack([geo.make_T(geo.rot_z(0.1 * i), [i, 2.0 * i, 0]) for i in range(5)])
+    a = OdometryBuffer.from_trajectory(stamps, poses, max_age_ns=2**62)
+    b = OdometryBuffer(max_age_ns=2**62)
+    for s, T in zip(stamps, poses):
+        b.add(int(s), T)
+    for q in (0, 1_500_000_000, 4 * 10**9, 5 * 10**9):
+        pa, pb = a.pose_at(q), b.pose_at(q)
+        assert (pa is None and pb is None) or np.allclose(pa, pb)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        OdometryBuffer.from_trajectory(stamps[::-1], poses)

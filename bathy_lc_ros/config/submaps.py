@@ -14,7 +14,9 @@ class SubmapConfig:
                                   "(paper code: 30000; 16384 halves the FPS cost)")
     min_points: int = param(8192, min=1, help="fewer raw points than this within the cylinder -> no submap (logged)")
     seed: int = param(0, min=0, help="seed of the random subsampling")
-    fps: bool = param(True, help="farthest-point sampling after the random subsample (False: random only)")
+    downsample: str = param("fps", help="after the random subsample: fps (farthest-point, as the paper), grid "
+                            "(one point per xy cell, ~20x faster, spatially even like FPS) or random",
+                            choices=("fps", "grid", "random"))
     outlier_neighbors: int = param(12, min=0, help="spike filter before FPS (FPS favours outliers): compare each "
                                    "point's z with the median z of its k nearest xy neighbours (0 = off)")
     outlier_min_dz_m: float = param(3.0, min=0.0, help="spike filter: reject |z - median| above "

@@ -14,8 +14,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .. import geometry as geo
-from ..io import messages as M
 from ..io.bags import BagError, BagReader
+from ..mission_input import odometry_arrays, poses_from_arrays
 from ..types import Submap, Trajectory
 
 NEEDS_GT = ("evaluation needs a simulated bag with ground truth (`bathy-lc simulate --output BAG` writes "
@@ -44,30 +44,14 @@ def read_odometry(bag, topic: str, error: type[Exception] = BagError, hint: str 
         if reader.topics[topic] != "nav_msgs/msg/Odometry":
             raise error(f"bag {reader.path}: {topic} has type {reader.topics[topic]}, expected "
                         f"nav_msgs/msg/Odometry")
-        stamps, pq = [], []
-        for m in reader.messages([topic]):
-            p, q = m.msg.pose.pose.position, m.msg.pose.pose.orientation
-            stamps.append(M.stamp_ns(m.msg.header.stamp))
-            pq.append((p.x, p.y, p.z, q.x, q.y, q.z, q.w))
+        stamps, pq, _ = odometry_arrays(reader, topic)
     finally:
         if not isinstance(bag, BagReader):
             reader.close()
-    from scipy.spatial.transform import Rotation
-
-    A = np.asarray(pq, dtype=float).reshape(-1, 7)
-    qn = np.linalg.norm(A[:, 3:], axis=1)
-    ok = np.all(np.isfinite(A), axis=1) & (qn > 1e-9)  # bad poses skipped (quaternions are normalised)
-    if ok.sum() < 2:
-        raise error(f"bag {reader.path}: {topic} has {int(ok.sum())} usable poses: {hint}")
-    s, A = np.asarray(stamps, dtype=np.int64)[ok], A[ok]
-    order = np.argsort(s, kind="stable")
-    s, A = s[order], A[order]
-    keep = np.concatenate([[True], np.diff(s) > 0])
-    s, A = s[keep], A[keep]
-    T = np.tile(np.eye(4), (len(s), 1, 1))
-    T[:, :3, :3] = Rotation.from_quat(A[:, 3:]).as_matrix()  # (x, y, z, w), normalised
-    T[:, :3, 3] = A[:, :3]
-    return Trajectory(s, T)
+    ok, traj = poses_from_arrays(stamps, pq)  # bad poses skipped (quaternions are normalised)
+    if len(traj) < 2:
+        raise error(f"bag {reader.path}: {topic} has {len(traj)} usable poses: {hint}")
+    return traj
 
 
 def interpolate_poses(traj: Trajectory, stamps_ns, max_outside_ns: int = 1_000_000_000) -> np.ndarray:

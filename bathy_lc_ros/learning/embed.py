@@ -17,7 +17,7 @@ import torch
 from ..config.learning import ModelConfig
 from ..types import Submap, SubmapFeatures
 from . import ops
-from .model import BathyNet, make_input, select_candidates
+from .model import BathyNet, fuse_batchnorm, make_input, select_candidates
 from .weights import DEFAULT_WEIGHTS, load_model
 
 MIN_POINTS = 64
@@ -35,7 +35,7 @@ class SubmapEmbedder:
             model, self.metadata = load_model(weights_path or DEFAULT_WEIGHTS, model_cfg, self.device)
         else:
             self.metadata = {}
-        self.model = model.to(self.device).eval()
+        self.model = fuse_batchnorm(model.to(self.device).eval())  # inference only: BN folded into Linear
         self.cfg = self.model.cfg
         self.seed = seed
 

@@ -184,6 +184,30 @@ class BathyNet(nn.Module):
         return ModelOutput(zeta, self.psi(zeta), self.descriptors_at(points, zeta, idx))
 
 
+@torch.no_grad()
+def fuse_batchnorm(model: nn.Module) -> nn.Module:
+    """Inference copy of ``model`` (eval mode) with every Linear → BatchNorm1d pair of its MLPs folded into one
+    Linear: W' = γ/σ · W, b' = γ/σ · (b − μ) + β with σ = sqrt(var + eps). Same outputs up to float rounding."""
+    import copy
+
+    fused = copy.deepcopy(model).eval()
+    for mlp in fused.modules():
+        if not isinstance(mlp, MLP):
+            continue
+        layers = list(mlp.net)
+        out: list[nn.Module] = []
+        for layer in layers:
+            if isinstance(layer, nn.BatchNorm1d) and out and isinstance(out[-1], nn.Linear):
+                lin = out[-1]
+                scale = layer.weight / torch.sqrt(layer.running_var + layer.eps)
+                lin.weight.mul_(scale[:, None])
+                lin.bias.copy_(scale * (lin.bias - layer.running_mean) + layer.bias)
+                continue
+            out.append(layer)
+        mlp.net = nn.Sequential(*out)
+    return fused
+
+
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
 

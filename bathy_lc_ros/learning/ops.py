@@ -13,7 +13,7 @@ import torch
 from torch import Tensor
 
 
-WINDOWED_CPU = True  # x-sorted windows on CPU (False: the brute-force path used on GPU; tests flip it)
+WINDOWED_CPU = True  # CPU fast paths: x-sorted windows, k-d tree k-NN (False: the GPU's brute force; tests flip it)
 
 
 class BallQuery(NamedTuple):
@@ -131,11 +131,13 @@ def ball_query(xyz: Tensor, centers: Tensor, radius: float, k: int, chunk: int =
                 lo = int(torch.searchsorted(xs, c[:, 0].min() - margin))
                 hi = int(torch.searchsorted(xs, c[:, 0].max() + margin, right=True))
             if hi > lo:
-                d2 = sq_dist(c[None], pts[None, lo:hi])[0]  # (s, w)
-                inside = d2 < r2
-                key = torch.where(inside, order[lo:hi], N)
-                sel = key.topk(min(k, hi - lo), dim=-1, largest=False, sorted=True).values
-                cnt = inside.sum(-1).clamp(max=k)
+                widx, o = order[lo:hi].sort()  # window columns in original index order
+                inside = sq_dist(c[None], pts[lo:hi][o][None])[0] < r2  # (s, w)
+                pos = inside.cumsum(1)  # rank of each inside point within its row
+                row, col = (inside & (pos <= k)).nonzero(as_tuple=True)
+                cnt = pos[:, -1].clamp(max=k)
+                sel = torch.full((len(ci), min(k, hi - lo)), N, dtype=torch.long, device=xyz.device)
+                sel[row, pos[row, col] - 1] = widx[col]
             else:
                 sel = torch.full((len(ci), 1), N, dtype=torch.long, device=xyz.device)
                 cnt = torch.zeros(len(ci), dtype=torch.long, device=xyz.device)
@@ -189,6 +191,28 @@ def _knn_rows(q: Tensor, ref: Tensor, ref_idx: Tensor, k: int) -> tuple[Tensor, 
     return i.gather(-1, o)[:, :k], v[:, :k]
 
 
+def _knn_kdtree(q: Tensor, ref: Tensor, k: int, all_idx: Tensor) -> tuple[Tensor, Tensor]:
+    """CPU: scipy's k-d tree proposes k + 4 candidates per query; the exact d² (same arithmetic as the loop
+    twin) and the index tie rule are then applied in torch. Rows whose candidates may hide a tie are redone."""
+    from scipy.spatial import cKDTree
+
+    S = ref.shape[0]
+    kk = min(S, k + 4)
+    d_kd, cand = cKDTree(ref.numpy().astype(np.float64)).query(q.numpy().astype(np.float64), k=kk)
+    cand = torch.from_numpy(np.asarray(cand, dtype=np.int64).reshape(len(q), kk))
+    diff = ref[cand] - q[:, None, :]
+    v = (diff[..., 0] ** 2 + diff[..., 1] ** 2) + diff[..., 2] ** 2
+    i, o = cand.sort(dim=-1)
+    v, o = v.gather(-1, o).sort(dim=-1, stable=True)
+    i, v = i.gather(-1, o)[:, :k], v[:, :k]
+    if kk < S:  # the last candidate as close as the k-th (ties beyond the candidates): brute force
+        d_kd = torch.from_numpy(np.asarray(d_kd, dtype=np.float64).reshape(len(q), kk))
+        redo = d_kd[:, -1] <= d_kd[:, k - 1] * (1 + 1e-6) + 1e-9
+        if bool(redo.any()):
+            i[redo], v[redo] = _knn_rows(q[redo], ref, all_idx, k)
+    return i, v
+
+
 @torch.no_grad()
 def knn(query: Tensor, ref: Tensor, k: int, chunk: int = 256) -> KNN:
     """k nearest ref points (B, S, 3) for each query point (B, N, 3); ties → lower index.
@@ -205,6 +229,10 @@ def knn(query: Tensor, ref: Tensor, k: int, chunk: int = 256) -> KNN:
     idx = torch.empty(B, N, k, dtype=torch.long, device=query.device)
     dd = torch.empty(B, N, k, dtype=query.dtype, device=query.device)
     all_idx = torch.arange(S, device=ref.device)
+    if query.device.type == "cpu" and WINDOWED_CPU:
+        for b in range(B):
+            idx[b], dd[b] = _knn_kdtree(query[b], ref[b], k, all_idx)
+        return KNN(idx, dd)
     for b in range(B):
         rs, rorder = ref[b, :, 0].sort(stable=True)
         rp = ref[b, rorder]

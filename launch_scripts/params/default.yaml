@@ -32,7 +32,7 @@
       presample_points: 16384
       min_points: 8192
       seed: 0
-      fps: true
+      downsample: fps
       outlier_neighbors: 12
       outlier_min_dz_m: 3.0
       outlier_mad_factor: 4.0
@@ -40,6 +40,7 @@
       weights: ''
       device: cpu
       num_threads: 1
+      background: true
     detection:
       candidates:
         search_radius_base_m: 100.0
