@@ -1,7 +1,9 @@
-"""Embedding ahead: the network runs on each new submap in a background thread while the caller goes on
-reading pings and building the next submap (torch and numpy release the GIL, so on 2 cores the two overlap).
+"""Embedding ahead: the network runs on each new submap in the background while the caller goes on reading pings
+and building the next submap, so on 2 cores the two overlap.
 
-Submaps come back in submission order with ``features`` set, so results are identical to embedding in line.
+Background = a worker process (the default network: no GIL shared with the caller; measured 0.23 s per submap
+vs 0.33 s in a thread on `tiny`) or a thread (any ``embed`` callable). Submaps come back in submission order with
+``features`` set, so results are identical to embedding in line.
 """
 from __future__ import annotations
 
@@ -12,7 +14,6 @@ from typing import Callable, Iterator
 
 from .types import Submap, SubmapFeatures
 
-
 class EmbedAhead:
     """``submit(submap)``; ``ready()`` yields the submaps whose features are done, in order; ``drain()`` waits.
 
@@ -20,33 +21,49 @@ class EmbedAhead:
     blocks on the oldest beyond that, so memory and latency stay bounded.
     """
 
-    def __init__(self, embed: Callable[[Submap], SubmapFeatures], background: bool = True, max_pending: int = 4):
+    def __init__(self, embed: Callable[[Submap], SubmapFeatures] | None, background: bool = True,
+                 max_pending: int = 32, worker_kwargs: dict | None = None):
+        """``worker_kwargs`` (SubmapEmbedder arguments) → a worker process builds and runs the network (``embed``
+        unused); otherwise ``embed`` runs in a thread (``background``) or in ``submit``."""
         if max_pending < 1:
             raise ValueError(f"max_pending must be >= 1, got {max_pending}")
         self.embed, self.max_pending = embed, max_pending
-        self.time_s = 0.0  # total embedding time (in the worker thread when background)
-        self._pool = ThreadPoolExecutor(1, thread_name_prefix="embed") if background else None
+        self.time_s = 0.0  # total embedding time (in the worker when background)
+        self._pool = None
+        self._process = worker_kwargs is not None
+        if self._process:
+            from .embed_worker import EmbedWorker
+            self._pool = EmbedWorker(dict(worker_kwargs))
+        elif background:
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="embed")
         self._pending: deque[tuple[Submap, Future | None]] = deque()
 
-    def _timed(self, submap: Submap) -> SubmapFeatures:
+    def wait_ready(self) -> None:
+        """Worker process: block until the network is loaded; re-raise its error (bad weights) here."""
+        if self._process:
+            self._pool.wait_ready()
+
+    def _timed(self, submap: Submap) -> tuple[SubmapFeatures, float]:
         t0 = time.perf_counter()
         features = self.embed(submap)
-        self.time_s += time.perf_counter() - t0
-        return features
+        return features, time.perf_counter() - t0
 
     def submit(self, submap: Submap) -> None:
-        if self._pool is None:
-            if submap.features is None:
-                submap.features = self._timed(submap)
+        if submap.features is not None:
+            self._pending.append((submap, None))
+        elif self._pool is None:
+            submap.features, dt = self._timed(submap)
+            self.time_s += dt
             self._pending.append((submap, None))
         else:
-            self._pending.append((submap, None if submap.features is not None
+            self._pending.append((submap, self._pool.submit(submap) if self._process
                                   else self._pool.submit(self._timed, submap)))
 
     def _pop(self) -> Submap:
         submap, fut = self._pending.popleft()
         if fut is not None:
-            submap.features = fut.result()  # re-raises the worker's exception here
+            submap.features, dt = fut.result()  # re-raises the worker's exception here
+            self.time_s += dt
         return submap
 
     def ready(self) -> Iterator[Submap]:
@@ -63,13 +80,16 @@ class EmbedAhead:
         out = []
         while self._pending:
             submap, fut = self._pending.popleft()
-            if fut is not None and fut.done() and fut.exception() is None:
-                submap.features = fut.result()
+            if fut is not None and fut.done() and not fut.cancelled() and fut.exception() is None:
+                submap.features, dt = fut.result()
+                self.time_s += dt
             elif fut is not None:
                 fut.cancel()
             out.append(submap)
         return out
 
     def close(self) -> None:
-        if self._pool is not None:
+        if self._process:
+            self._pool.close()
+        elif self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)

@@ -53,6 +53,10 @@ def default_embedder(cfg: PipelineConfig) -> Callable[[Submap], SubmapFeatures]:
                           num_threads=cfg.embedding.num_threads)
 
 
+def _embedded_by_worker(submap: Submap) -> SubmapFeatures:
+    raise RuntimeError(f"submap {submap.id} reached the detector without features (they come from the worker)")
+
+
 def decimate(traj: Trajectory, stride_s: float) -> Trajectory:
     if len(traj) == 0:
         return traj
@@ -79,7 +83,28 @@ class OfflinePipeline:
             on_closure: Callable[[LoopClosure], None] | None = None) -> PipelineResult:
         cfg, res = self.cfg, PipelineResult()
         t_start = time.perf_counter()
-        embed = self.embed or default_embedder(cfg)
+        ecfg = cfg.embedding
+        if self.embed is None and ecfg.worker == "process":  # the network lives in the worker process
+            ahead = EmbedAhead(None, worker_kwargs=dict(weights_path=ecfg.weights or None, device=ecfg.device,
+                                                        num_threads=ecfg.num_threads))
+            try:
+                ahead.wait_ready()
+            except BaseException:
+                ahead.close()
+                raise
+            embed = _embedded_by_worker
+        else:
+            embed = self.embed or default_embedder(cfg)
+            ahead = EmbedAhead(embed, background=ecfg.worker != "none")
+        try:
+            return self._run(input_bag, output_bag, storage, overwrite, progress, on_closure, res, t_start, embed,
+                             ahead)
+        finally:
+            ahead.close()
+
+    def _run(self, input_bag, output_bag, storage, overwrite, progress, on_closure, res, t_start, embed,
+             ahead) -> PipelineResult:
+        cfg = self.cfg
         reader = open_mission(input_bag, cfg.topics)
         writer = BagWriter(output_bag, storage, overwrite=overwrite).open() if output_bag else None
         try:
@@ -93,7 +118,6 @@ class OfflinePipeline:
             res.timings_s["read_dr"] += time.perf_counter() - t0
             builder = SubmapBuilder(cfg.submaps, T_base_sonar=T_base_sonar)
             detector = LoopClosureDetector(cfg.detection, embed)
-            ahead = EmbedAhead(embed, background=cfg.embedding.background)
             graph = PoseGraph(cfg.backend)
             n_pings = reader.message_count(cfg.topics.pings)
             bar = _progress(n_pings, progress)
@@ -140,7 +164,6 @@ class OfflinePipeline:
                 log.warning("interrupted: writing the results found so far (%d newest submaps not matched)",
                             len(left))
             finally:
-                ahead.close()
                 bar.close()
                 detector.stats.time_s["embed"] += ahead.time_s  # in the worker thread when background
                 res.timings_s["detection"] += ahead.time_s

@@ -2,8 +2,8 @@
 
 A submap is centred on a ping every ``spacing_m`` of DR travel. It holds every beam return within
 ``radius_m`` (xy) of the centre ping's vehicle position, from pings within ``window_m`` of DR travel before
-and after the centre ping, downsampled (random, then farthest-point) to ``num_points`` and expressed in the
-submap frame = DR pose of base_link at the centre ping.
+and after the centre ping, downsampled (random, spike filter, then grid or farthest-point) to ``num_points``
+and expressed in the submap frame = DR pose of base_link at the centre ping.
 """
 from __future__ import annotations
 
@@ -42,6 +42,13 @@ def farthest_point_sample(points: np.ndarray, n: int) -> np.ndarray:
     return idx
 
 
+def _row_median(a: np.ndarray) -> np.ndarray:
+    """np.median(a, axis=1) for a few columns (a sort is ~5x faster than np.median's partition here)."""
+    s = np.sort(a, axis=1)
+    k = a.shape[1]
+    return s[:, k // 2] if k % 2 else 0.5 * (s[:, k // 2 - 1] + s[:, k // 2])
+
+
 def spike_mask(points: np.ndarray, k: int, min_dz: float, mad_factor: float) -> np.ndarray:
     """(N,) bool, True = keep: |z - median z of the k nearest xy neighbours| <= max(min_dz, mad_factor * sigma)."""
     from scipy.spatial import cKDTree
@@ -50,8 +57,8 @@ def spike_mask(points: np.ndarray, k: int, min_dz: float, mad_factor: float) -> 
         return np.ones(len(points), dtype=bool)
     _, idx = cKDTree(points[:, :2]).query(points[:, :2], k=k + 1)
     zn = points[idx[:, 1:], 2]
-    med = np.median(zn, axis=1)
-    sigma = 1.4826 * np.median(np.abs(zn - med[:, None]), axis=1)
+    med = _row_median(zn)
+    sigma = 1.4826 * _row_median(np.abs(zn - med[:, None]))
     return np.abs(points[:, 2] - med) <= np.maximum(min_dz, mad_factor * sigma)
 
 
@@ -88,7 +95,9 @@ def grid_sample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndar
 
 
 def downsample(points: np.ndarray, cfg: SubmapConfig, rng: np.random.Generator) -> np.ndarray:
-    """Random subsample to ``presample_points``, spike filter, ``downsample`` to ``num_points``: (N, 3) -> (<= num_points, 3)."""
+    """Random subsample to ``presample_points``, spike filter, ``cfg.downsample`` to ``num_points``.
+
+    (N, 3) -> (<= num_points, 3)."""
     if len(points) > cfg.presample_points:
         points = points[np.sort(rng.choice(len(points), cfg.presample_points, replace=False))]
     points = points[spike_mask(points, cfg.outlier_neighbors, cfg.outlier_min_dz_m, cfg.outlier_mad_factor)]

@@ -38,14 +38,14 @@ def worker(bag: str, weights: str, out_bag: str, json_out: str, config: str | No
 
     t0 = time.perf_counter()
     from bathy_lc_ros.config.pipeline import load_pipeline_config
-    from bathy_lc_ros.learning.embed import SubmapEmbedder
+    from dataclasses import replace
+
     from bathy_lc_ros.pipeline import OfflinePipeline
     t_import = time.perf_counter() - t0
     cfg = load_pipeline_config(config)
-    t1 = time.perf_counter()
-    embed = SubmapEmbedder(weights_path=weights, device=cfg.embedding.device, num_threads=cfg.embedding.num_threads)
-    t_load = time.perf_counter() - t1
-    res = OfflinePipeline(cfg, embed).run(bag, out_bag, overwrite=True, progress=False)
+    cfg = replace(cfg, embedding=replace(cfg.embedding, weights=str(weights)))
+    t_load = 0.0  # the network is loaded by the pipeline (in its embedding worker): inside wall_s
+    res = OfflinePipeline(cfg).run(bag, out_bag, overwrite=True, progress=False)
     ds = res.detector_stats
     data = {
         "import_s": t_import, "load_weights_s": t_load, "wall_s": res.wall_time_s,
@@ -55,7 +55,8 @@ def worker(bag: str, weights: str, out_bag: str, json_out: str, config: str | No
         "closures_rejected_by_backend": res.closures_rejected_by_backend,
         "candidates_tested": ds.get("candidates_tested"), "candidates_accepted": ds.get("candidates_accepted"),
         "rejected": dict(ds.get("rejected", {})), "pings": res.input_stats.pings, "points": res.input_stats.points,
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "peak_rss_mb": (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+                        + resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024,  # + embedding worker
         "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS"), "config": config,
     }
     Path(json_out).write_text(json.dumps(data, indent=1, default=float))

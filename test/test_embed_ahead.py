@@ -89,7 +89,7 @@ def test_pipeline_results_identical_with_and_without_background(tmp_path_factory
     for background in (True, False):
         pc = from_dict(PipelineConfig, {"submaps": {"num_points": 1024, "presample_points": 2048,
                                                     "min_points": 1500, "downsample": "grid"},
-                                        "embedding": {"background": background},
+                                        "embedding": {"worker": "thread" if background else "none"},
                                         "detection": {"matching": {"min_matches": 3}}})
         res = OfflinePipeline(pc, embed=SubmapEmbedder(model=net)).run(bag, None, progress=False)
         runs.append(res)
@@ -102,3 +102,41 @@ def test_pipeline_results_identical_with_and_without_background(tmp_path_factory
     for ca, cb in zip(a.closures, b.closures):
         np.testing.assert_array_equal(ca.T_target_source, cb.T_target_source)
     assert a.detector_stats["time_s"]["embed"] > 0 and b.detector_stats["time_s"]["embed"] > 0
+
+
+def test_worker_process_matches_in_process_and_reports_bad_weights(tmp_path):
+    import torch
+
+    from bathy_lc_ros.config.learning import ModelConfig
+    from bathy_lc_ros.learning.embed import SubmapEmbedder
+    from bathy_lc_ros.learning.model import BathyNet
+    from bathy_lc_ros.learning.weights import WeightsError, save_weights
+
+    torch.manual_seed(0)
+    path = save_weights(BathyNet(ModelConfig(num_points=256, num_keypoints=32)), tmp_path / "w.safetensors")
+    ref = SubmapEmbedder(weights_path=path)
+    ahead = EmbedAhead(None, worker_kwargs=dict(weights_path=str(path)))
+    ahead.wait_ready()
+    subs = []
+    for i in range(3):
+        s = submap(i)
+        s.points = np.random.default_rng(i).uniform(-50, 50, (300, 3)).astype(np.float32)
+        subs.append(s)
+        ahead.submit(s)
+    got = list(ahead.drain())
+    ahead.close()
+    assert [s.id for s in got] == [0, 1, 2] and ahead.time_s > 0
+    for s in got:
+        np.testing.assert_array_equal(s.features.descriptors, ref(s).descriptors)
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(path.read_bytes()[:100])
+    ahead = EmbedAhead(None, worker_kwargs=dict(weights_path=str(bad)))
+    with pytest.raises(WeightsError, match="corrupted"):
+        ahead.wait_ready()
+    ahead.close()
+    ahead = EmbedAhead(None, worker_kwargs=dict(weights_path=str(path)))
+    ahead.submit(Submap(id=9, stamp_ns=0, T_odom_submap=np.eye(4), first_ping_stamp_ns=0, last_ping_stamp_ns=0,
+                        points=np.zeros((10, 3), np.float32)))  # too few points: the embedder's ValueError
+    with pytest.raises(ValueError, match="submap 9"):
+        list(ahead.drain())
+    ahead.close()

@@ -140,7 +140,7 @@ def run(args) -> int:
                 raise UserError(f"paper protocol: {exc}") from None
         if "online" in protocols:
             from ..evaluation.protocol_online import run_online_protocol
-            online = run_online_protocol(bag, cfg, embed, progress)
+            online = run_online_protocol(bag, cfg, None, progress)  # the pipeline's own embedding worker
     finally:
         if paper is not None or online is not None:
             write_report(args.report, cfg, meta, paper, online, data)

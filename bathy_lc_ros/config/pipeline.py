@@ -13,8 +13,9 @@ class EmbeddingConfig:
     weights: str = param("", help="safetensors weights file; empty = the shipped default weights")
     device: str = param("cpu", choices=("cpu", "cuda"), help="torch device for the network")
     num_threads: int = param(1, min=1, help="torch CPU threads (1 is fastest on a loaded 2-core machine: FPS is a serial loop)")
-    background: bool = param(True, help="`process`: embed each submap in a background thread while the next pings "
-                             "are read (uses a 2nd core; identical results)")
+    worker: str = param("process", choices=("process", "thread", "none"), help="`process`: embed each submap in "
+                        "the background while the next pings are read (a 2nd core; identical results): a worker "
+                        "process (an injected embed callable runs in a thread instead), a thread, or none")
 
 
 @dataclass(frozen=True)

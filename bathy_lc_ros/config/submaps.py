@@ -10,15 +10,15 @@ class SubmapConfig:
     radius_m: float = param(100.0, min=1.0, help="cylinder radius (xy) around the centre ping's vehicle position")
     window_m: float = param(100.0, min=0.0, help="pings within this DR travel before/after the centre ping contribute")
     num_points: int = param(8192, min=16, help="points per submap after downsampling (paper: 8192)")
-    presample_points: int = param(16384, min=16, help="random subsample before farthest-point sampling "
-                                  "(paper code: 30000; 16384 halves the FPS cost)")
+    presample_points: int = param(16384, min=16, help="random subsample before the spatial downsampling "
+                                  "(paper code: 30000 before FPS)")
     min_points: int = param(8192, min=1, help="fewer raw points than this within the cylinder -> no submap (logged)")
     seed: int = param(0, min=0, help="seed of the random subsampling")
-    downsample: str = param("fps", help="after the random subsample: fps (farthest-point, as the paper), grid "
-                            "(one point per xy cell, ~20x faster, spatially even like FPS) or random",
-                            choices=("fps", "grid", "random"))
-    outlier_neighbors: int = param(12, min=0, help="spike filter before FPS (FPS favours outliers): compare each "
-                                   "point's z with the median z of its k nearest xy neighbours (0 = off)")
+    downsample: str = param("grid", help="after the random subsample: grid (one point per xy cell, spatially even "
+                            "like FPS and ~13x faster: bench/results/pipeline.md), fps (farthest-point, as the "
+                            "paper and the training crops) or random", choices=("fps", "grid", "random"))
+    outlier_neighbors: int = param(12, min=0, help="spike filter before downsampling (FPS favours outliers): "
+                                   "compare each point's z with the median z of its k nearest xy neighbours (0 = off)")
     outlier_min_dz_m: float = param(3.0, min=0.0, help="spike filter: reject |z - median| above "
                                     "max(this, outlier_mad_factor * robust sigma of the neighbours)")
     outlier_mad_factor: float = param(4.0, min=0.0, help="spike filter: multiple of the neighbours' robust sigma")

@@ -32,7 +32,7 @@
       presample_points: 16384
       min_points: 8192
       seed: 0
-      downsample: fps
+      downsample: grid
       outlier_neighbors: 12
       outlier_min_dz_m: 3.0
       outlier_mad_factor: 4.0
@@ -40,7 +40,7 @@
       weights: ''
       device: cpu
       num_threads: 1
-      background: true
+      worker: process
     detection:
       candidates:
         search_radius_base_m: 100.0
