@@ -83,39 +83,39 @@ class OfflinePipeline:
             on_closure: Callable[[LoopClosure], None] | None = None) -> PipelineResult:
         cfg, res = self.cfg, PipelineResult()
         t_start = time.perf_counter()
-        ecfg = cfg.embedding
-        if self.embed is None and ecfg.worker == "process":  # the network lives in the worker process
-            ahead = EmbedAhead(None, worker_kwargs=dict(weights_path=ecfg.weights or None, device=ecfg.device,
-                                                        num_threads=ecfg.num_threads))
-            try:
-                ahead.wait_ready()
-            except BaseException:
-                ahead.close()
-                raise
-            embed = _embedded_by_worker
-        else:
-            embed = self.embed or default_embedder(cfg)
-            ahead = EmbedAhead(embed, background=ecfg.worker != "none")
+        reader = open_mission(input_bag, cfg.topics)  # bad bags fail before anything starts
         try:
-            return self._run(input_bag, output_bag, storage, overwrite, progress, on_closure, res, t_start, embed,
-                             ahead)
+            ahead, embed = self._start_embedding()
+            try:
+                return self._run(reader, output_bag, storage, overwrite, progress, on_closure, res, t_start, embed,
+                                 ahead)
+            finally:
+                ahead.close()
         finally:
-            ahead.close()
+            reader.close()
 
-    def _run(self, input_bag, output_bag, storage, overwrite, progress, on_closure, res, t_start, embed,
+    def _start_embedding(self) -> tuple[EmbedAhead, Callable[[Submap], SubmapFeatures]]:
+        ecfg = self.cfg.embedding
+        if self.embed is None and ecfg.worker == "process":  # the network lives in the worker process
+            return EmbedAhead(None, worker_kwargs=dict(weights_path=ecfg.weights or None, device=ecfg.device,
+                                                       num_threads=ecfg.num_threads)), _embedded_by_worker
+        embed = self.embed or default_embedder(self.cfg)
+        return EmbedAhead(embed, background=ecfg.worker != "none"), embed
+
+    def _run(self, reader, output_bag, storage, overwrite, progress, on_closure, res, t_start, embed,
              ahead) -> PipelineResult:
         cfg = self.cfg
-        reader = open_mission(input_bag, cfg.topics)
+        t0 = time.perf_counter()  # DR is read while the embedding worker loads the network
+        res.dr = read_dr(reader, cfg.topics, res.input_stats)
+        sonar_frame = first_ping_frame(reader, cfg.topics)
+        georeferenced = sonar_frame == cfg.frames.odom
+        T_base_sonar = read_extrinsic(reader, cfg.topics, cfg.frames, sonar_frame)
+        dr_buf = OdometryBuffer.from_trajectory(res.dr.stamps_ns, res.dr.poses, max_age_ns=2**62,
+                                                max_gap_ns=10 * 10**9)
+        res.timings_s["read_dr"] += time.perf_counter() - t0
+        ahead.wait_ready()  # bad weights fail here, before the output bag exists
         writer = BagWriter(output_bag, storage, overwrite=overwrite).open() if output_bag else None
         try:
-            t0 = time.perf_counter()
-            res.dr = read_dr(reader, cfg.topics, res.input_stats)
-            sonar_frame = first_ping_frame(reader, cfg.topics)
-            georeferenced = sonar_frame == cfg.frames.odom
-            T_base_sonar = read_extrinsic(reader, cfg.topics, cfg.frames, sonar_frame)
-            dr_buf = OdometryBuffer.from_trajectory(res.dr.stamps_ns, res.dr.poses, max_age_ns=2**62,
-                                                    max_gap_ns=10 * 10**9)
-            res.timings_s["read_dr"] += time.perf_counter() - t0
             builder = SubmapBuilder(cfg.submaps, T_base_sonar=T_base_sonar)
             detector = LoopClosureDetector(cfg.detection, embed)
             graph = PoseGraph(cfg.backend)
@@ -171,7 +171,6 @@ class OfflinePipeline:
         finally:
             if writer is not None:
                 writer.close()
-            reader.close()
         if len(res.dr):
             res.mission_duration_s = float(res.dr.stamps_ns[-1] - res.dr.stamps_ns[0]) / 1e9
         res.wall_time_s = time.perf_counter() - t_start
