@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
 COMMANDS = ["simulate", "process", "match", "train", "evaluate", "replay", "live"]
@@ -49,7 +50,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def pin_blas_threads() -> None:
+    """numpy's BLAS to 1 thread unless the user chose (before numpy loads; the embedding worker inherits it).
+
+    The pipeline already uses both cores (embedding worker + main process); multi-threaded BLAS on top made the
+    per-candidate matching 13x slower on the 2-core reference machine (bench/results/scaling.md)."""
+    for var in BLAS_THREAD_VARS:
+        os.environ.setdefault(var, "1")
+
+
 def main(argv: list[str] | None = None) -> int:
+    pin_blas_threads()
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(levelname)s %(name)s: %(message)s")

@@ -6,9 +6,10 @@ Each mission (seed 0) is simulated once into ``out/bench/missions/<preset>`` (ca
 ``OfflinePipeline`` with the default PipelineConfig in a fresh worker process per repetition (so peak RSS is
 per run): ``--repeats`` runs of ``tiny`` (median), ``--repeats-large`` of ``demo`` / ``paper``. ``paper`` runs
 only if its predicted processing time (from ``demo``'s time per ping) fits ``--paper-budget-s``; otherwise the
-results say it was not run and why. ``tiny`` is also run once with ``OPENBLAS_NUM_THREADS=1`` (numpy's BLAS
-single-threaded, as torch and GICP already are) and once more with that and ``submaps.fps: false`` (random
-subsampling instead of farthest-point sampling), to show what the environment and that one setting cost.
+results say it was not run and why. ``tiny`` is also run once each with ``OPENBLAS_NUM_THREADS=1`` (numpy's BLAS
+single-threaded, as torch and GICP already are), with ``submaps.downsample: fps`` (the paper's farthest-point
+sampling instead of the default grid) and with ``embedding.worker: none`` (no embedding worker process: the
+network runs in line), to show what the environment and those settings cost.
 
 Real-time factor = mission duration (DR span) / processing time; "end-to-end" includes importing torch and
 loading the weights, "steady" is ``PipelineResult.wall_time_s`` alone. Writes bench/results/pipeline.md and
@@ -53,6 +54,7 @@ def worker(bag: str, weights: str, out_bag: str, json_out: str, config: str | No
         "timings_s": dict(res.timings_s), "detector_time_s": dict(ds.get("time_s", {})),
         "submaps": len(res.submaps), "closures": len(res.closures),
         "closures_rejected_by_backend": res.closures_rejected_by_backend,
+        "backend_rejected": dict(res.backend_stats.get("closures_rejected", {})),
         "candidates_tested": ds.get("candidates_tested"), "candidates_accepted": ds.get("candidates_accepted"),
         "rejected": dict(ds.get("rejected", {})), "pings": res.input_stats.pings, "points": res.input_stats.points,
         "peak_rss_mb": (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -159,8 +161,10 @@ def main() -> int:
         if preset == "tiny" and not a.no_blas_compare:
             one = {"OPENBLAS_NUM_THREADS": "1"}
             variants.append(("tiny, `OPENBLAS_NUM_THREADS=1`", run_worker(bag, weights, "tiny_openblas1", one)))
-            variants.append(("tiny, `OPENBLAS_NUM_THREADS=1` + `submaps.fps: false`",
-                             run_worker(bag, weights, "tiny_openblas1_nofps", one, {"submaps": {"fps": False}})))
+            variants.append(("tiny, `submaps.downsample: fps`",
+                             run_worker(bag, weights, "tiny_fps", None, {"submaps": {"downsample": "fps"}})))
+            variants.append(("tiny, `embedding.worker: none` (serial)",
+                             run_worker(bag, weights, "tiny_serial", None, {"embedding": {"worker": "none"}})))
     out = {"weights": wdesc, "missions": missions, "paper_note": paper_note,
            "variants": [{"label": k, **v} for k, v in variants]}
     save_json(a.out_name, out)
@@ -176,7 +180,8 @@ def main() -> int:
                      f"{v['peak_rss_mb']:.0f} MB", "1"])
     text = header_md("Whole-mission `process`", "python bench/bench_pipeline.py " + " ".join(sys.argv[1:]), info,
                      load0, [f"network: {wdesc}", "PipelineConfig defaults (8192-point submaps every 50 m, "
-                             "embedding 1 torch thread, small_gicp 1 thread); missions seed 0"])
+                             "grid downsampling, embedding in a worker process with 1 torch thread, small_gicp 1 "
+                             "thread); missions seed 0"])
     text += md_table(["mission", "duration / distance", "pings", "submaps", "closures", "processing (end-to-end)",
                       "processing (pipeline only)", "real-time factor", "RTF (pipeline only)", "peak RSS",
                       "runs (pipeline s)"], rows)
@@ -200,14 +205,18 @@ def main() -> int:
     text += md_table(hdr, srows)
     text += "\n## Detector counters (median run)\n\n"
     text += md_table(["mission", "candidates tested", "with ≥ min_matches", "closures (accepted by back-end)",
-                      "rejected by back-end", "rejected by the detector (reason: count)"],
+                      "rejected by back-end (reason: count)", "rejected by the detector (reason: count)"],
                      [[m["preset"], m["median"]["candidates_tested"], m["median"]["candidates_accepted"],
-                       m["median"]["closures"], m["median"]["closures_rejected_by_backend"],
+                       m["median"]["closures"], f'{m["median"]["closures_rejected_by_backend"]} ('
+                       + (", ".join(f"{k}: {v}" for k, v in sorted(m["median"].get("backend_rejected", {}).items()))
+                          or "-") + ")",
                        ", ".join(f"{k}: {v}" for k, v in sorted(m["median"]["rejected"].items())) or "-"]
                       for m in missions])
     text += ("\nStages: read_dr = decoding + validating every /dr/odom message; read_pings = PointCloud2 decoding; "
-             "submaps = SubmapBuilder (random presample + open3d FPS; includes importing open3d on first use); "
-             "detection = embedding + candidates + matching + RANSAC/SVD + GICP + consistency; backend = iSAM2. "
+             "submaps = SubmapBuilder (random presample + spike filter + grid, or open3d FPS); "
+             "detection = embedding + candidates + matching + RANSAC/SVD + GICP + consistency, where the embedding "
+             "runs in the worker process, overlapping the other stages (so stages sum to more than the wall time); "
+             "backend = iSAM2. "
              "'other' = wall time not in a stage (opening bags, writing the output bag, the final path).\n")
     write_md(a.out_name, text)
     print(text)

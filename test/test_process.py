@@ -92,3 +92,13 @@ def test_missing_bag_is_one_clear_line(tmp_path):
     r = cli("process", tmp_path / "nope", "--output", tmp_path / "out")
     assert r.returncode == 2
     assert "input bag not found" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_cli_pins_blas_threads_unless_the_user_chose(monkeypatch):
+    from bathy_lc_ros.cli import BLAS_THREAD_VARS, pin_blas_threads
+    for var in BLAS_THREAD_VARS:
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")
+    pin_blas_threads()
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "1" and os.environ["MKL_NUM_THREADS"] == "1"
+    assert os.environ["OMP_NUM_THREADS"] == "2"
