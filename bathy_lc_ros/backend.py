@@ -83,6 +83,7 @@ class PoseGraph:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.config.relinearize_threshold)
         params.relinearizeSkip = self.config.relinearize_skip
+        params.setFactorization(self.config.factorization)
         return gtsam.ISAM2(params)
 
     def _dr_noise(self, distance_m: float) -> gtsam.noiseModel.Base:

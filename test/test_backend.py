@@ -318,3 +318,31 @@ def test_each_kernel_small_graph_matches_batch(kernel):
         t_err, r_err = geo.pose_error(P[k], B[k])
         assert t_err < 0.01 and r_err < 0.01
     assert abs(P[3][0, 3] - 30.0) > 1e-3  # the closure acted
+
+
+def _replay_paper_graph(cfg: BackendConfig) -> tuple[PoseGraph, np.ndarray]:
+    """Every add_submap / add_loop_closure call of `process` on the simulated `paper` mission (seed 1), in order
+    (recorded from the pipeline: 914 submaps, 52 closures, all within 2 m / 2 deg of the truth)."""
+    from pathlib import Path
+    d = np.load(Path(__file__).parent / "data" / "paper_seed1_graph.npz")
+    g, ok, k = PoseGraph(cfg), [], 0
+    for n in range(len(d["ids"]) + 1):
+        while k < len(d["lc_after"]) and d["lc_after"][k] == n:
+            (src, tgt), (s_st, t_st) = d["lc_ids"][k], d["lc_stamps"][k]
+            ok.append(g.add_loop_closure(LoopClosure(int(src), int(tgt), int(s_st), int(t_st), d["lc_T"][k],
+                                                     d["lc_cov"][k], int(d["lc_matches"][k]), *d["lc_rms"][k])))
+            k += 1
+        if n < len(d["ids"]):
+            g.add_submap(int(d["ids"][n]), int(d["stamps"][n]), d["T_odom_submap"][n], float(d["travelled_m"][n]))
+    return g, np.array(ok)
+
+
+def test_paper_scale_graph_keeps_every_closure_with_qr(caplog):
+    """Regression: with Cholesky, iSAM2 hit 'indeterminant linear system' from submap 829 on and dropped 29 of
+    52 correct closures; QR (the default) keeps all 52 and agrees with batch LM."""
+    with caplog.at_level(logging.ERROR, logger="bathy_lc_ros.backend"):
+        g, ok = _replay_paper_graph(BackendConfig())
+    assert ok.all() and len(ok) == 52 and g.stats["update_failures"] == 0
+    assert _max_shift(g.optimized_poses(), g.batch_optimize()) < 0.05
+    chol, ok_chol = _replay_paper_graph(BackendConfig(factorization="CHOLESKY"))
+    assert chol.stats["update_failures"] > 0 and not ok_chol.all()  # the failure this guards against

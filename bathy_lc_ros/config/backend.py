@@ -37,6 +37,9 @@ class BackendConfig:
                                 help="Robust kernel width in whitened (Mahalanobis) units.")
     relinearize_threshold: float = param(
         1e-4, min=0.0, max=1.0, help="iSAM2 relinearisation threshold (tangent delta); 1e-4 keeps it = batch LM.")
+    factorization: str = param("QR", choices=("QR", "CHOLESKY"), help="iSAM2 linear solver: QR (robust; "
+                               "Cholesky hit 'indeterminant linear system' on the paper-scale mission and dropped 29 "
+                               "correct closures, test/test_backend.py) or CHOLESKY (gtsam's default, ~25 % faster)")
     relinearize_skip: int = param(1, min=1, max=100,
                                   help="iSAM2 checks relinearisation every N updates.")
     iterations_per_closure: int = param(20, min=1, max=100,

@@ -91,6 +91,7 @@
       robust_kernel: cauchy
       robust_param: 1.0
       relinearize_threshold: 0.0001
+      factorization: QR
       relinearize_skip: 1
       iterations_per_closure: 20
       min_closure_sigma_trans_m: 0.01
