@@ -22,9 +22,10 @@ class EmbedAhead:
     """
 
     def __init__(self, embed: Callable[[Submap], SubmapFeatures] | None, background: bool = True,
-                 max_pending: int = 32, worker_kwargs: dict | None = None):
+                 max_pending: int = 32, worker_kwargs: dict | None = None, num_workers: int = 1):
         """``worker_kwargs`` (SubmapEmbedder arguments) → a worker process builds and runs the network (``embed``
-        unused); otherwise ``embed`` runs in a thread (``background``) or in ``submit``."""
+        unused; ``num_workers`` processes take submaps in turn); otherwise ``embed`` runs in a thread
+        (``background``) or in ``submit``."""
         if max_pending < 1:
             raise ValueError(f"max_pending must be >= 1, got {max_pending}")
         self.embed, self.max_pending = embed, max_pending
@@ -33,7 +34,9 @@ class EmbedAhead:
         self._process = worker_kwargs is not None
         if self._process:
             from .embed_worker import EmbedWorker
-            self._pool = EmbedWorker(dict(worker_kwargs))
+            self._workers = [EmbedWorker(dict(worker_kwargs)) for _ in range(max(1, num_workers))]
+            self._pool = self._workers[0]
+            self._turn = 0
         elif background:
             self._pool = ThreadPoolExecutor(1, thread_name_prefix="embed")
         self._pending: deque[tuple[Submap, Future | None]] = deque()
@@ -41,7 +44,8 @@ class EmbedAhead:
     def wait_ready(self) -> None:
         """Worker process: block until the network is loaded; re-raise its error (bad weights) here."""
         if self._process:
-            self._pool.wait_ready()
+            for w in self._workers:
+                w.wait_ready()
 
     def _timed(self, submap: Submap) -> tuple[SubmapFeatures, float]:
         t0 = time.perf_counter()
@@ -56,8 +60,12 @@ class EmbedAhead:
             self.time_s += dt
             self._pending.append((submap, None))
         else:
-            self._pending.append((submap, self._pool.submit(submap) if self._process
-                                  else self._pool.submit(self._timed, submap)))
+            if self._process:
+                worker = self._workers[self._turn % len(self._workers)]
+                self._turn += 1
+                self._pending.append((submap, worker.submit(submap)))
+            else:
+                self._pending.append((submap, self._pool.submit(self._timed, submap)))
 
     def _pop(self) -> Submap:
         submap, fut = self._pending.popleft()
@@ -90,6 +98,7 @@ class EmbedAhead:
 
     def close(self) -> None:
         if self._process:
-            self._pool.close()
+            for w in self._workers:
+                w.close()
         elif self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)

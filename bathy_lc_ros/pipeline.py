@@ -98,7 +98,8 @@ class OfflinePipeline:
         ecfg = self.cfg.embedding
         if self.embed is None and ecfg.worker == "process":  # the network lives in the worker process
             return EmbedAhead(None, worker_kwargs=dict(weights_path=ecfg.weights or None, device=ecfg.device,
-                                                       num_threads=ecfg.num_threads)), _embedded_by_worker
+                                                       num_threads=ecfg.num_threads),
+                              num_workers=ecfg.num_workers), _embedded_by_worker
         embed = self.embed or default_embedder(self.cfg)
         return EmbedAhead(embed, background=ecfg.worker != "none"), embed
 
@@ -165,8 +166,9 @@ class OfflinePipeline:
                             len(left))
             finally:
                 bar.close()
-                detector.stats.time_s["embed"] += ahead.time_s  # in the worker thread when background
-                res.timings_s["detection"] += ahead.time_s
+                detector.stats.time_s["embed"] += ahead.time_s
+                # in line: part of detection; in the background: overlaps the other stages (not in the wall sum)
+                res.timings_s["detection" if cfg.embedding.worker == "none" else "embed_background"] += ahead.time_s
             self._finish(graph, detector, writer, res)
         finally:
             if writer is not None:

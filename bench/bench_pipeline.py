@@ -194,14 +194,16 @@ def main() -> int:
     if paper_note:
         text += f"\n`paper`: {paper_note}.\n"
     text += "\n## Time per stage (median run, seconds; `PipelineResult.timings_s` and detector stage times)\n\n"
-    hdr = ["mission", *STAGES, *[f"detection: {s}" for s in DET_STAGES], "other", "per submap (detection)"]
+    hdr = ["mission", *STAGES, "embed_background", *[f"detection: {s}" for s in DET_STAGES], "other",
+           "per submap (detection)"]
     srows = []
     for m in missions + [{"preset": label, "median": v} for label, v in variants]:
         r = m["median"]
         other = r["wall_s"] - sum(r["timings_s"].get(s, 0.0) for s in STAGES)
-        srows.append([m["preset"], *(f"{r['timings_s'].get(s, 0.0):.1f}" for s in STAGES),
+        srows.append([m["preset"], *(f"{r['timings_s'].get(s, 0.0):.1f}" for s in [*STAGES, "embed_background"]),
                       *(f"{r['detector_time_s'].get(s, 0.0):.1f}" for s in DET_STAGES), f"{other:.1f}",
-                      fmt_s(r["timings_s"].get("detection", 0.0) / max(r["submaps"], 1))])
+                      fmt_s((r["timings_s"].get("detection", 0.0) + r["timings_s"].get("embed_background", 0.0))
+                            / max(r["submaps"], 1))])
     text += md_table(hdr, srows)
     text += "\n## Detector counters (median run)\n\n"
     text += md_table(["mission", "candidates tested", "with ≥ min_matches", "closures (accepted by back-end)",
@@ -214,9 +216,9 @@ def main() -> int:
                       for m in missions])
     text += ("\nStages: read_dr = decoding + validating every /dr/odom message; read_pings = PointCloud2 decoding; "
              "submaps = SubmapBuilder (random presample + spike filter + grid, or open3d FPS); "
-             "detection = embedding + candidates + matching + RANSAC/SVD + GICP + consistency, where the embedding "
-             "runs in the worker process, overlapping the other stages (so stages sum to more than the wall time); "
-             "backend = iSAM2. "
+             "detection = candidates + matching + RANSAC/SVD + GICP + consistency (+ the embedding when it runs in "
+             "line); embed_background = the network in the embedding worker, overlapping the other stages (not part "
+             "of 'other'); backend = iSAM2. "
              "'other' = wall time not in a stage (opening bags, writing the output bag, the final path).\n")
     write_md(a.out_name, text)
     print(text)

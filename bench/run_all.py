@@ -61,7 +61,25 @@ def machine_info() -> dict:
             "logical_cpus": os.cpu_count(), "cores": cores, "memory_gib": round(mem_kb / 2**20, 1),
             "python": platform.python_version(), "torch": torch_v, "torch_threads_default": n_thr,
             "cuda": cuda, "gpu": gpu, "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "loadavg": [round(x, 2) for x in os.getloadavg()]}
+            "loadavg": [round(x, 2) for x in os.getloadavg()], "cpu_times": cpu_times()}
+
+
+def cpu_times() -> list[int]:
+    """The aggregate `cpu` line of /proc/stat (user nice system idle iowait irq softirq steal ...), in ticks."""
+    try:
+        return [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    except (OSError, ValueError, IndexError):
+        return []
+
+
+def steal_note(before: list[int]) -> str:
+    """Share of CPU time the hypervisor took from this VM since ``before`` (steal makes timings noisy)."""
+    now = cpu_times()
+    if len(before) < 8 or len(now) < 8 or sum(now) <= sum(before):
+        return "CPU steal time: not available"
+    d = [a - b for a, b in zip(now, before)]
+    return (f"CPU steal time during the run: {100 * d[7] / sum(d):.0f} % (time the hypervisor gave to other VMs; "
+            "it slows every stage)")
 
 
 def gpu_note(info: dict) -> str:
@@ -78,6 +96,7 @@ def header_md(title: str, command: str, info: dict, load_before, extra: list[str
              f"- {gpu_note(info)}",
              f"- load average (1/5/15 min) before / after: {' '.join(map(str, load_before))} / "
              f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}",
+             f"- {steal_note(info.get('cpu_times', []))}",
              *[f"- {e}" for e in extra], ""]
     return "\n".join(lines) + "\n"
 
@@ -163,7 +182,6 @@ def _grab(md: Path, pattern: str) -> str | None:
 def summary_rows() -> list[list[str]]:
     rows = []
     pairs, scaling, training, pipe = (load_json(n) for n in ("pairs", "scaling", "training", "pipeline"))
-    paper = load_json("pipeline_paper")  # `bench_pipeline.py --presets paper --out-name pipeline_paper`, run apart
     if pairs:
         e = pairs["embedding"]["threads"]["1"]
         rows.append(["embedding per 8192-point submap, CPU 1 thread (φ / ψ / χ at 512 / total)",
@@ -180,14 +198,7 @@ def summary_rows() -> list[list[str]]:
                          f"{fmt_s(r['wall_s'])}, real-time factor **{r['rtf']:.0f}x** ({r['rtf_steady']:.0f}x "
                          f"without start-up), peak RSS {r['peak_rss_mb']:.0f} MB", "RTF ≥ 100x",
                          "[pipeline.md](pipeline.md)"])
-        paper_rows = [r for r in (paper or {}).get("missions", []) if r["preset"] == "paper"]
-        for r in paper_rows:
-            rows.append([f"`process` paper ({r['mission_h']:.2f} h mission, {r['submaps']} submaps, "
-                         f"{r['closures']} closures; run separately)",
-                         f"{fmt_s(r['wall_s'])}, real-time factor **{r['rtf']:.0f}x** ({r['rtf_steady']:.0f}x "
-                         f"without start-up), peak RSS {r['peak_rss_mb']:.0f} MB", "RTF ≥ 100x",
-                         "[pipeline_paper.md](pipeline_paper.md)"])
-        if pipe.get("paper_note") and not paper_rows:
+        if pipe.get("paper_note"):
             rows.append(["`process` paper", pipe["paper_note"], "-", "[pipeline.md](pipeline.md)"])
     if scaling:
         w = scaling["windows"]
@@ -257,10 +268,6 @@ def main() -> int:
         text += "**--quick run: small sizes, a smoke test of the scripts; not results.**\n\n"
     text += "## Summary\n\n" + md_table(["what", "result", "goal", "details"], summary_rows())
     text += "\n## Scripts run\n\n" + md_table(["benchmark", "command", "status", "wall time"], status)
-    if (JSON_DIR / "pipeline_paper.json").is_file():
-        text += ("\n`paper` was run apart (too long for the default budget of `bench_pipeline.py`): "
-                 "`python bench/bench_pipeline.py --presets paper --no-blas-compare --out-name pipeline_paper`, "
-                 "results in [pipeline_paper.md](pipeline_paper.md).\n")
     write_md("README", text)
     print(text)
     return 0 if all(s[2] == "ok" for s in status) else 1

@@ -115,7 +115,7 @@ def test_worker_process_matches_in_process_and_reports_bad_weights(tmp_path):
     torch.manual_seed(0)
     path = save_weights(BathyNet(ModelConfig(num_points=256, num_keypoints=32)), tmp_path / "w.safetensors")
     ref = SubmapEmbedder(weights_path=path)
-    ahead = EmbedAhead(None, worker_kwargs=dict(weights_path=str(path)))
+    ahead = EmbedAhead(None, worker_kwargs=dict(weights_path=str(path)), num_workers=2)  # taking turns
     ahead.wait_ready()
     subs = []
     for i in range(3):

@@ -16,6 +16,8 @@ class EmbeddingConfig:
     worker: str = param("process", choices=("process", "thread", "none"), help="`process`: embed each submap in "
                         "the background while the next pings are read (a 2nd core; identical results): a worker "
                         "process (an injected embed callable runs in a thread instead), a thread, or none")
+    num_workers: int = param(1, min=1, max=16, help="worker processes when worker is `process` (they take the "
+                             "submaps in turn)")
 
 
 @dataclass(frozen=True)

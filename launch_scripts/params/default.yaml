@@ -41,6 +41,7 @@
       device: cpu
       num_threads: 1
       worker: process
+      num_workers: 1
     detection:
       candidates:
         search_radius_base_m: 100.0

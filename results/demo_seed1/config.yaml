@@ -29,7 +29,7 @@ pipeline:
     presample_points: 16384
     min_points: 8192
     seed: 0
-    fps: true
+    downsample: grid
     outlier_neighbors: 12
     outlier_min_dz_m: 3.0
     outlier_mad_factor: 4.0
@@ -37,6 +37,7 @@ pipeline:
     weights: ''
     device: cpu
     num_threads: 1
+    worker: process
   detection:
     candidates:
       search_radius_base_m: 100.0
@@ -87,6 +88,7 @@ pipeline:
     robust_kernel: cauchy
     robust_param: 1.0
     relinearize_threshold: 0.0001
+    factorization: QR
     relinearize_skip: 1
     iterations_per_closure: 20
     min_closure_sigma_trans_m: 0.01

@@ -1,0 +1,164 @@
+pipeline:
+  topics:
+    pings: /mbes/pings
+    dr_odom: /dr/odom
+    gt_odom: /gt/odom
+    tf_static: /tf_static
+    submaps: /submaps
+    loop_closures: /loop_closures
+    path: /slam/path
+    submap_poses: /slam/submap_poses
+    diagnostics: /diagnostics
+  frames:
+    map: map
+    odom: odom
+    base: base_link
+    sonar: mbes_link
+    sonar_extrinsic:
+    - 0.0
+    - 0.0
+    - 0.0
+    - 0.0
+    - 0.0
+    - 0.0
+  submaps:
+    spacing_m: 50.0
+    radius_m: 100.0
+    window_m: 100.0
+    num_points: 8192
+    presample_points: 16384
+    min_points: 8192
+    seed: 0
+    downsample: grid
+    outlier_neighbors: 12
+    outlier_min_dz_m: 3.0
+    outlier_mad_factor: 4.0
+  embedding:
+    weights: ''
+    device: cpu
+    num_threads: 1
+    worker: process
+  detection:
+    candidates:
+      search_radius_base_m: 100.0
+      search_radius_growth_per_m: 0.02
+      search_radius_max_m: 300.0
+      exclude_last_k: 10
+      exclude_travel_m: 250.0
+      grid_cell_m: 100.0
+    matching:
+      weight_quantile: 0.7
+      descriptor_threshold: 0.3
+      cross_check: true
+      depth_gate_m: 2.0
+      min_matches: 10
+      keep_multiple: false
+    registration:
+      svd_max_matches: 20
+      ransac_iterations: 1000
+      ransac_inlier_threshold_m: 3.0
+      ransac_min_inliers: 3
+      ransac_min_sample_area_m2: 10.0
+      max_rotation_from_prior_deg: 20.0
+      backend: small_gicp
+      max_correspondence_distance_m: 5.0
+      max_iterations: 50
+      voxel_m: 1.0
+      num_neighbors: 20
+      num_threads: 1
+      rotation_epsilon_deg: 0.1
+      translation_epsilon_m: 0.001
+      cov_floor_trans_m: 0.1
+      cov_floor_rot_deg: 0.2
+    consistency:
+      cell_m: 2.0
+      min_points_per_cell: 1
+      min_overlap_cells: 50
+      require_improvement: true
+    seed: 0
+  backend:
+    prior_sigma_trans_m: 0.001
+    prior_sigma_rot_deg: 0.001
+    drift_xy_per_m: 0.02
+    drift_z_per_m: 0.002
+    drift_rp_deg_per_m: 0.002
+    drift_yaw_deg_per_m: 0.02
+    min_dr_sigma_trans_m: 0.01
+    min_dr_sigma_rot_deg: 0.01
+    robust_kernel: cauchy
+    robust_param: 1.0
+    relinearize_threshold: 0.0001
+    factorization: QR
+    relinearize_skip: 1
+    iterations_per_closure: 20
+    min_closure_sigma_trans_m: 0.01
+    min_closure_sigma_rot_deg: 0.01
+overlap:
+  distance_m: 2.0
+  cell_m: 5.0
+  positive_min_fraction: 0.2
+  negative_max_fraction: 0.0
+paper:
+  target_every_pings: 10
+  source_every_pings: 10
+  min_centre_distance_m: 20.0
+  max_centre_distance_m: 70.0
+  min_travel_separation_m: 250.0
+  sources_on_lines_only: true
+  max_positives: 123
+  negative_ratio: 1.0
+  negative_min_gt_distance_m: 100.0
+  source_tries: 10
+  seed: 0
+  revisit:
+    source: auto
+    min_age_s: 600.0
+    min_heading_diff_deg: 30.0
+    swath_half_width_m: 0.0
+    max_yaw_rate_deg_s: 1.0
+    min_run_pings: 20
+    line_tolerance_m: 15.0
+    heading_tolerance_deg: 20.0
+online:
+  tolerance_m: 2.0
+  tolerance_deg: 2.0
+  pr_max_threshold: 30
+harris:
+  method: sipiran
+  num_neighbors: 30
+  k: 0.04
+  nms_radius_m: 8.0
+  max_keypoints: 256
+  min_response: 0.0
+  normal_neighbors: 15
+shot:
+  support_radius_m: 15.0
+  min_neighbors: 10
+  normal_neighbors: 15
+bow:
+  vocabulary_size: 64
+  kmeans_iterations: 50
+  tfidf: false
+  num_training_missions: 2
+  training_seed_offset: 1000
+  training_clouds_per_mission: 40
+  similarity_threshold: 0.0
+  descriptor_max_distance: 2.0
+  depth_gate_m: 2.0
+  ransac_iterations: 2000
+  min_matches_for_registration: 3
+  seed: 0
+fpfh:
+  voxel_m: 0.0
+  normal_radius_m: 6.0
+  normal_max_nn: 30
+  feature_radius_m: 15.0
+  feature_max_nn: 100
+  max_correspondence_distance_m: 3.0
+  edge_length_ratio: 0.9
+  ransac_max_iterations: 100000
+  ransac_confidence: 0.999
+  mutual_filter: true
+  use_dr_prior: true
+  min_inliers: 20
+  seed: 0
