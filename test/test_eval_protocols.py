@@ -30,12 +30,16 @@ def small_sim_config():
 
 
 def small_eval_config() -> EvaluationConfig:
+    """Toy-sized (1024-point submaps). FPS pinned: the oracle test expects every closure within 2 m, and with
+    1024 grid-sampled points one of its five closures registers outside that tolerance (the sampler, not the
+    protocol)."""
     cfg = EvaluationConfig()
     det = cfg.pipeline.detection
     det = replace(det, consistency=replace(det.consistency, cell_m=6.0, min_overlap_cells=10),
                   candidates=replace(det.candidates, exclude_travel_m=150.0, exclude_last_k=3))
     return replace(cfg, pipeline=replace(cfg.pipeline, detection=det,
-                                         submaps=SubmapConfig(num_points=1024, presample_points=2048, min_points=300)),
+                                         submaps=SubmapConfig(num_points=1024, presample_points=2048, min_points=300,
+                                                              downsample="fps")),
                    paper=replace(cfg.paper, min_travel_separation_m=150.0),
                    bow=replace(cfg.bow, vocabulary_size=16, training_clouds_per_mission=8, num_training_missions=1),
                    fpfh=replace(cfg.fpfh, ransac_max_iterations=5000))

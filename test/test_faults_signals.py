@@ -73,7 +73,8 @@ sys.exit(main(sys.argv[1:]))
 
 CONFIG = {  # small fast submaps; the detection values the oracle's closures rely on are pinned (not defaults)
     "submaps": {"num_points": 2048, "presample_points": 4096, "min_points": 2048, "downsample": "random"},
-    "embedding": {"worker": "thread"},  # the oracle is injected in this process (a worker process would not see it)
+    # the oracle is injected in this process, and its EMBED line must mark where the pipeline is: embed in line
+    "embedding": {"worker": "none"},
     "detection": {
         "matching": {"weight_quantile": 0.7, "descriptor_threshold": 0.1, "depth_gate_m": 2.0, "min_matches": 3,
                      "keep_multiple": False, "cross_check": True},

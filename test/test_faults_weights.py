@@ -180,18 +180,21 @@ def test_payload_is_live(tmp_path):
     assert marker.exists()
 
 
-def test_process_refuses_a_pickle_given_as_weights(tmp_path):
+def test_process_refuses_a_pickle_given_as_weights(tmp_path, tmp_path_factory):
+    from test_faults_bags import simulated_bag
+
     marker = tmp_path / "PWNED"
     evil = tmp_path / "weights.safetensors"
     torch.save({"state_dict": Payload(marker)}, evil)
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
-    # the weights load before the input bag is opened, so an empty directory will do as the bag
-    (tmp_path / "bag").mkdir()
-    p = subprocess.run([sys.executable, "-m", "bathy_lc_ros.cli", "process", str(tmp_path / "bag"), "--output",
+    # the bag is checked first, then the embedding worker loads the weights (before the output bag is opened)
+    bag = simulated_bag(tmp_path_factory, "two_lines_revisit", 3, num_lines=2, line_length_m=300.0,
+                        num_revisit_lines=1)
+    p = subprocess.run([sys.executable, "-m", "bathy_lc_ros.cli", "process", str(bag), "--output",
                         str(tmp_path / "out"), "--weights", str(evil), "--no-progress"], cwd=ROOT, env=env,
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr[-2000:]
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "pickle" in lines[0] and str(evil) in lines[0], lines
-    assert not marker.exists()
+    assert not marker.exists() and not (tmp_path / "out").exists()
