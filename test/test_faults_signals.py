@@ -131,7 +131,9 @@ def runs(tmp_path_factory):
     def start(name):
         cmd = [sys.executable, str(work / "driver.py"), "process", str(bag), "--output", str(work / name),
                "--config", str(work / "cfg.yaml"), "--report", str(work / f"{name}_report"), "--no-progress"]
-        return subprocess.Popen(cmd, cwd=ROOT, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # default SIGINT in the child even when this run inherited it ignored (a background job, nohup)
+        return subprocess.Popen(cmd, cwd=ROOT, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     procs = {name: start(name) for name in ("full", *targets)}
     out = {}
