@@ -35,7 +35,6 @@ class EmbedAhead:
         if self._process:
             from .embed_worker import EmbedWorker
             self._workers = [EmbedWorker(dict(worker_kwargs)) for _ in range(max(1, num_workers))]
-            self._pool = self._workers[0]
             self._turn = 0
         elif background:
             self._pool = ThreadPoolExecutor(1, thread_name_prefix="embed")
@@ -55,17 +54,16 @@ class EmbedAhead:
     def submit(self, submap: Submap) -> None:
         if submap.features is not None:
             self._pending.append((submap, None))
-        elif self._pool is None:
+        elif self._process:  # the workers take submaps in turn; answers are collected in submission order
+            worker = self._workers[self._turn % len(self._workers)]
+            self._turn += 1
+            self._pending.append((submap, worker.submit(submap)))
+        elif self._pool is not None:
+            self._pending.append((submap, self._pool.submit(self._timed, submap)))
+        else:
             submap.features, dt = self._timed(submap)
             self.time_s += dt
             self._pending.append((submap, None))
-        else:
-            if self._process:
-                worker = self._workers[self._turn % len(self._workers)]
-                self._turn += 1
-                self._pending.append((submap, worker.submit(submap)))
-            else:
-                self._pending.append((submap, self._pool.submit(self._timed, submap)))
 
     def _pop(self) -> Submap:
         submap, fut = self._pending.popleft()

@@ -19,6 +19,9 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from run_all import median_time  # noqa: E402
+
 from bathy_lc_ros.config.learning import DatasetConfig, ModelConfig, TrainConfig  # noqa: E402
 from bathy_lc_ros.learning import ops  # noqa: E402
 from bathy_lc_ros.learning.dataset import PairDataset, crop_clouds, pair_clouds, synthetic_survey  # noqa: E402
@@ -26,18 +29,6 @@ from bathy_lc_ros.learning.embed import SubmapEmbedder  # noqa: E402
 from bathy_lc_ros.learning.model import BathyNet, count_parameters  # noqa: E402
 from bathy_lc_ros.learning.train import SiameseTriplet, _step_args, resolve_device  # noqa: E402
 from bathy_lc_ros.types import Submap  # noqa: E402
-
-
-def _time(fn, repeats: int, sync=lambda: None) -> float:
-    fn()
-    sync()
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        sync()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
 
 
 def main() -> int:
@@ -61,17 +52,17 @@ def main() -> int:
             ("dataset: crop + presample 16384 + FPS 8192, per cloud (CPU)", f"{t_crop:.2f} s")]
 
     x = torch.from_numpy(clouds[0].points)[None]
-    rows.append(("FPS 8192 → 1639 (CPU)", f"{_time(lambda: ops.farthest_point_sample(x, 1639), a.repeats):.3f} s"))
+    rows.append(("FPS 8192 → 1639 (CPU)", f"{median_time(lambda: ops.farthest_point_sample(x, 1639), a.repeats):.3f} s"))
     c = ops.gather_points(x, ops.farthest_point_sample(x, 1639))
     rows.append(("ball query 1639 × 8192, r 10 m, K 64 (CPU)",
-                 f"{_time(lambda: ops.ball_query(x, c, 10.0, 64), a.repeats):.3f} s"))
+                 f"{median_time(lambda: ops.ball_query(x, c, 10.0, 64), a.repeats):.3f} s"))
 
     torch.manual_seed(0)
     net = BathyNet(mcfg)
     emb = SubmapEmbedder(model=net)
     sub = Submap(0, 0, np.eye(4), 0, 0, (clouds[0].points + clouds[0].centroid - [*clouds[0].centre_xy, 0])
                  .astype(np.float32))
-    rows.append(("embedding per 8192-point submap (CPU, φ+ψ once, χ at 512)", f"{_time(lambda: emb(sub), a.repeats):.3f} s"))
+    rows.append(("embedding per 8192-point submap (CPU, φ+ψ once, χ at 512)", f"{median_time(lambda: emb(sub), a.repeats):.3f} s"))
 
     devs = [torch.device("cpu")]
     dev = resolve_device(a.device)
@@ -97,7 +88,7 @@ def main() -> int:
             out.loss.backward()
             opt.step()
 
-        dt = _time(step, a.repeats, sync)
+        dt = median_time(step, a.repeats, sync)
         rows.append((f"train step per pair ({d.type}, batch {a.batch} pairs, {n_trip} triplets)",
                      f"{dt / a.batch:.3f} s"))
         if d.type == "cuda":
@@ -108,7 +99,7 @@ def main() -> int:
             cand = select_candidates(inp[..., :3], torch.zeros(1, 2, device=d), mcfg)
             with torch.no_grad():
                 rows.append(("embedding per submap (cuda, φ+ψ, χ at 512)",
-                             f"{_time(lambda: model.net.embed_at(inp, cand), a.repeats, sync):.3f} s"))
+                             f"{median_time(lambda: model.net.embed_at(inp, cand), a.repeats, sync):.3f} s"))
 
     cpu = platform.processor() or platform.machine()
     hdr = (f"# Learned front-end timings\n\ntorch {torch.__version__}, {a.threads} CPU thread(s), {cpu}, "

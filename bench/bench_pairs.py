@@ -21,7 +21,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from run_all import ROOT, choose_weights, header_md, fmt_s, machine_info, md_table, save_json, write_md  # noqa: E402
+from run_all import (ROOT, choose_weights, fmt_s, header_md, machine_info, md_table, median_time,  # noqa: E402
+                     save_json, write_md)
 
 from bathy_lc_ros.config.detection import MatchingConfig  # noqa: E402
 from bathy_lc_ros.config.submaps import SubmapConfig  # noqa: E402
@@ -31,18 +32,6 @@ from bathy_lc_ros.learning.embed import SubmapEmbedder  # noqa: E402
 from bathy_lc_ros.learning.model import make_input, select_candidates  # noqa: E402
 from bathy_lc_ros.odometry import OdometryBuffer  # noqa: E402
 from bathy_lc_ros.submaps import SubmapBuilder  # noqa: E402
-
-
-def median_time(fn, repeats: int, sync=lambda: None) -> float:
-    fn()  # warm-up
-    sync()
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        sync()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
 
 
 def mission_submaps(n: int, seed: int = 0):

@@ -22,6 +22,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
 JSON_DIR = ROOT / "out" / "bench"
@@ -145,6 +147,19 @@ def md_table(header: list[str], rows: list[list]) -> str:
     out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
     return "\n".join(out) + "\n"
+
+
+def median_time(fn, repeats: int, sync=lambda: None) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` calls after one warm-up; ``sync`` waits for a GPU."""
+    fn()
+    sync()
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        sync()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
 
 
 def fmt_s(x: float | None) -> str:
