@@ -162,8 +162,44 @@ def test_detector_recovers_revisit(mission):
 def test_false_revisit_yields_no_closure(mission):
     world, det, out = mission
     assert out[13] == []
-    assert [o.target_id for o in det.last_outcomes] == [0]  # it was a candidate (DR overlap)...
-    assert det.last_outcomes[0].status == "too_few_matches"  # ...with no descriptor support
+    assert [o.target_id for o in det.last_outcomes] == [0]  # it was a candidate (DR overlap) with no descriptor
+    (o,) = det.last_outcomes  # support; GICP from DR alone (the fallback) found nothing the verification accepts
+    assert o.num_matches < det.config.matching.min_matches and o.status != "closure"
+
+
+def test_dr_fallback_finds_what_the_descriptors_miss():
+    """Descriptors that do not separate (low-relief seabed): the revisit still closes by GICP from DR alone,
+    through the same verification; with the fallback off it is lost. The false revisit stays rejected."""
+    def blind_embed(world):
+        def embed(s):
+            f = world.embed(s)
+            if s.id in (12, 13):  # the revisits' descriptors match nothing
+                r = np.random.default_rng(s.id).normal(size=f.descriptors.shape)
+                f = f._replace(descriptors=(r / np.linalg.norm(r, axis=1, keepdims=True)).astype(np.float32))
+            return f
+        return embed
+
+    results = {}
+    for n in (0, 1):
+        cfg = DetectionConfig()
+        cfg = dataclasses.replace(cfg, matching=dataclasses.replace(cfg.matching, dr_fallback_registrations=n))
+        world = World(0)
+        det = LoopClosureDetector(cfg, blind_embed(world))
+        det.add_submap(world.submap(0, (0.0, 0.0), 0.3, 0.0))
+        for k in range(1, 12):
+            det.add_submap(world.submap(k, (400.0 + 60 * k, 0.0), 0.0, 200.0 * k))
+        out12 = det.add_submap(world.submap(12, (40.0, 10.0), 1.2, 2600.0, T_drift=drift(3.0, -2.0, 1.5, (40.0, 10.0))))
+        out13 = det.add_submap(world.submap(13, (600.0, 600.0), 2.0, 2800.0, T_drift=make_T(t=[-580.0, -590.0, 0.0])))
+        results[n] = (world, det, out12, out13)
+    _, det0, out12, out13 = results[0]
+    assert out12 == [] and out13 == [] and det0.stats.dr_fallback_registrations == 0
+    assert det0.stats.rejected["too_few_matches"] == 2
+    world, det1, out12, out13 = results[1]
+    (lc,) = out12
+    assert (lc.source_id, lc.target_id) == (12, 0) and lc.num_matches < det1.config.matching.min_matches
+    dt, dr = pose_error(lc.T_target_source, inv(world.T_world[0]) @ world.T_world[12])
+    assert dt < 1.0 and dr < 1.0, (dt, dr)
+    assert out13 == [] and det1.stats.dr_fallback_registrations == 2
 
 
 def test_embed_once_and_stats(mission):
@@ -172,7 +208,7 @@ def test_embed_once_and_stats(mission):
     st = det.stats
     assert st.submaps_added == 14 and st.closures == 1
     assert st.candidates_tested == 2 and st.candidates_accepted == 1
-    assert st.rejected["too_few_matches"] == 1
+    assert st.rejected["too_few_matches"] == 0 and st.dr_fallback_registrations == 1  # the false revisit
     assert all(v >= 0 for v in st.time_s.values()) and st.time_s["gicp"] > 0
 
 

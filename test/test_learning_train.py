@@ -113,3 +113,25 @@ def test_train_writes_outputs_and_resumes(split, tmp_path):
                                       "data": {"points_per_cloud": N}})
     res3 = train(cfg3, split.train, split.val, tmp_path, device="cpu")  # resumes at epoch 3
     assert [e["epoch"] for e in res3.history["epochs"]] == [0, 1, 2, 3]
+
+
+def test_fine_tune_starts_from_the_given_weights_and_reports_heldout_sets(split, tmp_path):
+    first = train(CFG, split.train, split.val, tmp_path / "a", device="cpu")
+    last = first.history["epochs"][-1]
+    cfg = from_dict(LearningConfig, {**_cfg_dict(), "train": {**_cfg_dict()["train"], "epochs": 1,
+                                                                "init_weights": str(first.final_path)}})
+    res = train(cfg, split.train, split.val, tmp_path / "b", device="cpu", heldout={"held": split.val[:2]})
+    e0, e1 = res.history["epochs"]
+    # epoch 0 evaluates the loaded weights: the first run's last validation, exactly
+    assert e0["precision"] == pytest.approx(last["precision"]) and e0["val_loss"] == pytest.approx(last["val_loss"])
+    assert set(e0["heldout"]) == set(e1["heldout"]) == {"held"}
+    assert e1["heldout"]["held"]["val_pairs"] == 2 and 0.0 <= e1["heldout"]["held"]["precision"] <= 1.0
+    bad = from_dict(LearningConfig, {**_cfg_dict(), "train": {**_cfg_dict()["train"],
+                                                              "init_weights": str(tmp_path / "missing.safetensors")}})
+    with pytest.raises(FileNotFoundError):
+        train(bad, split.train, split.val, tmp_path / "c", device="cpu")
+
+
+def _cfg_dict():
+    from bathy_lc_ros.config.base import to_dict
+    return to_dict(CFG)

@@ -99,6 +99,8 @@ class TrainConfig:
     num_workers: int = param(0, help="DataLoader workers", min=0)
     num_threads: int = param(1, help="torch CPU threads (1: on a shared 2-core machine 2 threads ran 10x slower)", min=1)
     device: str = param("cpu", help="cpu | cuda | auto (cuda when available)", choices=("cpu", "cuda", "auto"))
+    init_weights: str = param("", help="start from these weights (fine-tuning; 'default' = the shipped ones) "
+                              "instead of a random initialisation; ignored when resuming from a checkpoint")
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,7 @@ class DetectorStats:
     submaps_added: int = 0
     candidates_tested: int = 0  # candidates whose features were matched
     candidates_accepted: int = 0  # with >= min_matches
+    dr_fallback_registrations: int = 0  # candidates below min_matches registered from the DR prior alone
     closures: int = 0  # loop closures returned
     rejected: Counter = field(default_factory=Counter)  # reason (REJECT_REASONS) → count
     time_s: dict = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))  # totals
@@ -174,7 +175,7 @@ class LoopClosureDetector:
 
         t0 = time.perf_counter()
         mc = cfg.matching
-        accepted = []
+        accepted, few = [], []  # few: (matches, target id) below min_matches
         for tid in cand:
             t = self._submaps[tid]
             st.candidates_tested += 1
@@ -190,11 +191,13 @@ class LoopClosureDetector:
             if m.num_matches >= mc.min_matches:
                 accepted.append((m.num_matches, tid, m))
             else:
-                self._reject(tid, m.num_matches, "too_few_matches")
+                few.append((m.num_matches, tid))
         st.candidates_accepted += len(accepted)
         # in order of evidence: match count (or pair score), then the smaller DR distance (smaller DR uncertainty)
         xy = submap.T_odom_submap[:2, 3]
-        accepted.sort(key=lambda a: (-a[0], float(np.hypot(*(self._submaps[a[1]].T_odom_submap[:2, 3] - xy))), a[1]))
+        dr_dist = lambda tid: float(np.hypot(*(self._submaps[tid].T_odom_submap[:2, 3] - xy)))
+        accepted.sort(key=lambda a: (-a[0], dr_dist(a[1]), a[1]))
+        few.sort(key=lambda a: (dr_dist(a[1]), a[1]))
         st._add("matching", time.perf_counter() - t0)
 
         closures: list[LoopClosure] = []
@@ -207,6 +210,13 @@ class LoopClosureDetector:
                 continue
             tried += 1
             self._register(submap, self._submaps[tid], m, n, closures, score)
+        fallback = mc.dr_fallback_registrations if not closures else 0
+        for i, (n, tid) in enumerate(few):  # GICP from DR alone: what the descriptors missed
+            if i >= fallback or closures:
+                self._reject(tid, n, "too_few_matches")
+                continue
+            st.dr_fallback_registrations += 1
+            self._register(submap, self._submaps[tid], None, n, closures)
 
         self._submaps[submap.id] = submap
         self._index.add(submap.id, submap.T_odom_submap[:2, 3])

@@ -221,8 +221,12 @@ def _dist_info() -> tuple[int, int, int]:
 
 
 def train(cfg: LearningConfig, pairs_train: list[CloudPair], pairs_val: list[CloudPair], output_dir: str | Path,
-          device: str | None = None, resume: bool = True) -> TrainResult:
-    """Train BathyNet; returns the history and the paths of the best/final weights (rank 0 writes files)."""
+          device: str | None = None, resume: bool = True,
+          heldout: dict[str, list[CloudPair]] | None = None) -> TrainResult:
+    """Train BathyNet; returns the history and the paths of the best/final weights (rank 0 writes files).
+
+    ``heldout``: named pair sets (e.g. terrain families never trained on) evaluated every epoch and recorded
+    under ``heldout`` in each epoch's record; the best epoch is still chosen on ``pairs_val`` alone."""
     tc, mc = cfg.train, cfg.model
     rank, world, local = _dist_info()
     dev = resolve_device(device or tc.device)
@@ -249,6 +253,14 @@ def train(cfg: LearningConfig, pairs_train: list[CloudPair], pairs_val: list[Clo
     dl_tr = torch.utils.data.DataLoader(ds_tr, tc.batch_size, shuffle=sampler is None, sampler=sampler,
                                         generator=g, **dl_kw)
     dl_va = torch.utils.data.DataLoader(ds_va, tc.batch_size, shuffle=False, **dl_kw)
+    dl_held = {name: torch.utils.data.DataLoader(PairDataset(p, mc, tc, R, augment=False, seed=tc.seed + 2),
+                                                 tc.batch_size, shuffle=False)
+               for name, p in (heldout or {}).items() if p}
+
+    def held_eval() -> dict:
+        return {name: {k: v for k, v in evaluate(net, dl, tc, dev, tc.max_val_pairs).items()
+                       if k in ("precision", "precision_all", "val_loss", "val_pairs")}
+                for name, dl in dl_held.items()}
 
     net = BathyNet(mc).to(dev)
     opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
@@ -259,6 +271,12 @@ def train(cfg: LearningConfig, pairs_train: list[CloudPair], pairs_val: list[Clo
     if resume and (ckpt / "state.json").is_file():
         st = _load_checkpoint(ckpt, net, opt, sched)
         start_epoch, gstep, best, history = st["epoch"] + 1, st["global_step"], st["best"], st["history"]
+    elif tc.init_weights:  # fine-tuning
+        from .weights import DEFAULT_WEIGHTS, check_state_dict
+        src = DEFAULT_WEIGHTS if tc.init_weights == "default" else tc.init_weights
+        state = load_weights_file(src).state_dict
+        check_state_dict(net, state, str(src))
+        net.load_state_dict(state)
     model = SiameseTriplet(net, tc.margin, tc.weight_uniform_mix)
     ddp = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None) \
         if world > 1 else model
@@ -266,7 +284,8 @@ def train(cfg: LearningConfig, pairs_train: list[CloudPair], pairs_val: list[Clo
     if rank == 0 and start_epoch == 0 and not history["epochs"]:  # baseline: the untrained network
         ev = evaluate(net, dl_va, tc, dev, tc.max_val_pairs)
         history["epochs"].append(dict(epoch=0, global_step=0, train_loss=None, weight_cv=None,
-                                      lr=opt.param_groups[0]["lr"], time_s=0.0, steps=0, **ev))
+                                      lr=opt.param_groups[0]["lr"], time_s=0.0, steps=0, **ev,
+                                      heldout=held_eval()))
         print(json.dumps(history["epochs"][-1]), flush=True)
 
     from ..progress import progress_bar  # a tqdm bar on a terminal, a line every 5 % in a log
@@ -307,7 +326,7 @@ def train(cfg: LearningConfig, pairs_train: list[CloudPair], pairs_val: list[Clo
             ev = evaluate(net, dl_va, tc, dev, tc.max_val_pairs)
             rec = dict(epoch=epoch + 1, global_step=gstep, train_loss=float(np.mean(losses)) if losses else None,
                        weight_cv=float(np.mean(cvs)) if cvs else 0.0, lr=opt.param_groups[0]["lr"],
-                       time_s=time.perf_counter() - t0, steps=n_steps, **ev)
+                       time_s=time.perf_counter() - t0, steps=n_steps, **ev, heldout=held_eval())
             history["epochs"].append(rec)
             print(json.dumps(rec), flush=True)
             meta = {"epoch": epoch + 1, "precision": ev["precision"], "val_loss": ev["val_loss"]}

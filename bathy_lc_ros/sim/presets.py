@@ -117,6 +117,12 @@ PRESETS.update({
                               trench_depth_m=3.0, trench_width_m=30.0, trench_direction_deg=-45.0),
         survey=_DEMO.survey, mbes=_DEMO.mbes, dr=_DEMO.dr,
     ),
+    "low_relief": SimConfig(
+        name="low_relief",
+        terrain=TerrainConfig(families=("fractal",), mean_depth_m=130.0, regional_slope_deg=0.1,
+                              fractal_rms_m=0.8, fractal_beta=3.0),
+        survey=_DEMO.survey, mbes=_DEMO.mbes, dr=_DEMO.dr,
+    ),
     "weak_nav": SimConfig(
         name="weak_nav",
         survey=_DEMO.survey, mbes=_DEMO.mbes,
@@ -136,6 +142,8 @@ DESCRIPTIONS: dict[str, str] = {
                  "the revisit > crest spacing: periodic, ambiguous seabed",
     "flat": "demo survey over a flat plain (<= 3 m relief, 150 m deep): featureless, near-degenerate seabed",
     "trench": "demo survey over a flat plain crossed by one straight 3 m x 30 m trench: degenerate along its axis",
+    "low_relief": "demo survey over a 130 m deep, low-relief seabed (~2 m within a 200 m submap) "
+                  "with the rough, short-wavelength texture of real survey DEMs (spectral slope 3.0)",
     "weak_nav": "demo survey and terrain with 5x the demo's DR drift: large search region for loop closures",
 }
 
