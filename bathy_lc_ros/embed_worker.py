@@ -30,10 +30,19 @@ def serve() -> int:
     def reply(status, value) -> None:
         try:
             pickle.dump((status, value), out)
+        except BrokenPipeError:
+            raise
         except Exception as exc:  # noqa: BLE001 - an unpicklable exception: send its text
             pickle.dump(("error", EmbedWorkerError(f"{type(value).__name__}: {value} ({exc})")), out)
         out.flush()
 
+    try:
+        return _serve(inp, reply)
+    except BrokenPipeError:  # the parent is gone (killed): nobody to answer, nothing to report or flush
+        os._exit(0)
+
+
+def _serve(inp, reply) -> int:
     try:
         kwargs = pickle.load(inp)
         from .learning.embed import SubmapEmbedder
@@ -52,9 +61,10 @@ def serve() -> int:
         try:
             t0 = time.perf_counter()
             features = embed(submap)
-            reply("ok", (features, time.perf_counter() - t0))
         except Exception as exc:  # noqa: BLE001
             reply("error", exc)
+            continue
+        reply("ok", (features, time.perf_counter() - t0))
 
 
 class EmbedWorker:

@@ -126,6 +126,11 @@ def test_fine_tune_starts_from_the_given_weights_and_reports_heldout_sets(split,
     assert e0["precision"] == pytest.approx(last["precision"]) and e0["val_loss"] == pytest.approx(last["val_loss"])
     assert set(e0["heldout"]) == set(e1["heldout"]) == {"held"}
     assert e1["heldout"]["held"]["val_pairs"] == 2 and 0.0 <= e1["heldout"]["held"]["precision"] <= 1.0
+    from bathy_lc_ros.learning.report import run_report
+    text = run_report(tmp_path / "b")
+    assert "held out: held" in text
+    row1 = next(line for line in text.splitlines() if line.startswith("| 1 |"))
+    assert f"| {e1['heldout']['held']['precision']:.3f} |" in row1
     bad = from_dict(LearningConfig, {**_cfg_dict(), "train": {**_cfg_dict()["train"],
                                                               "init_weights": str(tmp_path / "missing.safetensors")}})
     with pytest.raises(FileNotFoundError):

@@ -145,7 +145,8 @@ def main(argv=None) -> int:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                                 cwd=Path(__file__).parent).stdout.strip()
         meta = {"command": "python -m bathy_lc_ros.evaluation.families --presets " + ",".join(presets)
-                + " --seeds " + ",".join(map(str, seeds)) + f" --report {a.report}",
+                + " --seeds " + ",".join(map(str, seeds)) + (f" --config {a.config}" if a.config else "")
+                + f" --report {a.report}",
                 "hardware": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores",
                 "date": time.strftime("%Y-%m-%d %H:%M"), "commit": commit, "wall_s": time.perf_counter() - t0}
         write_report(staged.work_path, runs, cfg, meta)
