@@ -86,6 +86,29 @@ def test_weak_directions_match_the_seabed(name, f, weak):
         assert ci.horizontal_sigmas_m[1] > 50.0  # inflated: a back-end cannot be pulled along it
 
 
+LOW = lambda x, y: 0.35 * np.sin(x / 11.0 + 0.4) + 0.3 * np.cos(y / 9.0 - 0.2) + 0.15 * np.sin((x + y) / 5.0)  # noqa: E731
+
+
+def test_low_relief_keeps_its_scaled_data_covariance_and_relief_free_seabed_stays_inflated():
+    """Weak directions above inflate_below_slope: the data covariance scaled by weak_sigma_scale as a whole (no
+    100 m inflation); below it (FLAT: slopes < 0.01): inflated as before."""
+    rng = np.random.default_rng(5)
+    S, B = build_surface(cloud(LOW, rng)), cloud(LOW, rng)
+    plain = constraint_information(S, B, np.eye(4), min_effective_slope=0.0)  # no direction weak
+    old = constraint_information(S, B, np.eye(4), min_effective_slope=0.035)
+    new = constraint_information(S, B, np.eye(4), min_effective_slope=0.035, weak_sigma_scale=2.5,
+                                 inflate_below_slope=0.015)
+    assert 0.015 < new.effective_slopes[0] < 0.035 and new.weak_directions.shape[1] >= 1
+    assert old.horizontal_sigmas_m[1] > 50.0
+    np.testing.assert_allclose(new.covariance, 2.5 ** 2 * plain.covariance, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(new.information, plain.information, rtol=1e-9)  # the information is the data's
+    assert new.horizontal_sigmas_m[1] < 1.0
+    Sf, Bf = build_surface(cloud(FLAT, rng)), cloud(FLAT, rng)
+    flat = constraint_information(Sf, Bf, np.eye(4), min_effective_slope=0.035, weak_sigma_scale=2.5,
+                                  inflate_below_slope=0.015)
+    assert flat.effective_slopes[2] < 0.015 and flat.horizontal_sigmas_m[0] > 50.0
+
+
 def test_landscape_finds_the_wavelength_alternatives_of_periodic_seabed():
     rng = np.random.default_rng(4)
     T_s = geo.make_T(t=[30.0, 20.0, 0.0])

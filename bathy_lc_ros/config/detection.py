@@ -144,6 +144,18 @@ class VerificationConfig:
                                        "relief-rich pairs 0.045-0.11)")
     inflate_sigma_m: float = param(100.0, min=1.0, help="sigma given to weak directions (rotations: over the "
                                    "submap's RMS radius)")
+    weak_sigma_scale: float = param(2.5, min=0.0, help="> 0: a registration whose weak directions all lie at or "
+                                    "above inflate_below_slope keeps its data covariance, scaled by this (sigma) "
+                                    "as a whole, instead of inflate_sigma_m; the degeneracy thresholds then decide "
+                                    "(low relief still constrains the pose). Measured on the simulated families "
+                                    "(SIMULATION): of the pairs with weak directions, those with a data sigma < 0.6 "
+                                    "m (= 1.5 m / 2.5) were within 2 m on low_relief (62 of 62) and flat (40 of 41); "
+                                    "on trench 17 of 18 (the other, 22 m along the axis, is caught as ambiguous). "
+                                    "0 = inflate every weak direction")
+    inflate_below_slope: float = param(0.015, min=0.0, max=1.0, help="with weak_sigma_scale > 0: weak directions "
+                                       "below this effective slope are still inflated to inflate_sigma_m (a safety "
+                                       "net for relief-free seabed: below every slope seen on the simulated "
+                                       "families, 0.025 lowest)")
     max_horizontal_sigma_m: float = param(1.5, min=0.01, help="degenerate: a horizontal direction of the "
                                           "published covariance (at the source submap origin) is less certain "
                                           "than this (flat seabed, along a crest or a trench, a small overlap far "

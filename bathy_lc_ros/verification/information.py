@@ -96,6 +96,7 @@ def model_error_covariance(centroid: np.ndarray, sigma_trans_m: float, sigma_z_m
 def constraint_information(surface: Surface, source_points: np.ndarray, T_target_source: np.ndarray, *,
                            max_dist: float = 3.0, tau: float = 1.0, scale: float = 1.0,
                            min_effective_slope: float = 0.03, inflate_sigma_m: float = 100.0,
+                           weak_sigma_scale: float = 0.0, inflate_below_slope: float = 0.0,
                            floor_trans_m: float = 0.0, floor_rot_deg: float = 0.0,
                            model_error: tuple[float, float, float, float] | None = None,
                            distortion_sigmas: tuple[float, float] | None = None,
@@ -105,7 +106,11 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
     ``distortion_sigmas``: (shear rad, stretch) priors of a distortion-aware refinement: the pose information is
     then the marginal over the two distortion parameters (the pose is less certain when they are estimated too).
     ``cluster_m`` > 0: the cluster-robust (sandwich) covariance over xy cells of that size, so a misfit that is
-    smooth over the overlap (vertical errors turn into horizontal ones over low slopes) is not averaged away."""
+    smooth over the overlap (vertical errors turn into horizontal ones over low slopes) is not averaged away.
+    Weak directions (effective slope < ``min_effective_slope``) get ``inflate_sigma_m``; with ``weak_sigma_scale``
+    > 0 only those below ``inflate_below_slope`` do, and a registration with weak directions above it keeps its
+    data covariance scaled by ``weak_sigma_scale`` (sigma) as a whole: low relief still constrains the pose, the
+    information is only less trustworthy there."""
     r, J, P = residual_jacobians(surface, source_points, T_target_source, max_dist, tau, distortion_sigmas is not None)
     n = len(r)
     if n < 12:
@@ -124,8 +129,10 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
     lam = np.maximum(lam, lam.max() * 1e-14)
     slopes = np.sqrt(lam / lam.max())
     weak = slopes < min_effective_slope
+    hard = weak & (slopes < inflate_below_slope) if weak_sigma_scale > 0 else weak
+    k2 = weak_sigma_scale ** 2 if (weak & ~hard).any() else 1.0
     # a weak direction (scaled, about c) in the pose's coordinates (about the source origin): Ad(translation c)
-    Vw = adjoint(make_T(t=c)) @ (V[:, weak] / D[:, None])
+    Vw = adjoint(make_T(t=c)) @ (V[:, hard] / D[:, None])
     prior = np.zeros((J.shape[1], J.shape[1]))
     if distortion_sigmas is not None:  # the shear and stretch are estimated too, with their priors
         prior[6, 6], prior[7, 7] = 1.0 / distortion_sigmas[0] ** 2, 1.0 / distortion_sigmas[1] ** 2
@@ -136,11 +143,11 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
     else:
         full = np.linalg.inv(0.5 * (H + H.T))
     cov_data = scale * full[:6, :6]  # the pose block: the distortion parameters marginalised out
-    cov = cov_data + inflate_sigma_m ** 2 * (Vw @ Vw.T)
     extra = np.diag(np.array([floor_trans_m] * 3 + [math.radians(floor_rot_deg)] * 3) ** 2)
     if model_error is not None:
         extra = extra + model_error_covariance(c, *model_error)
-    cov = 0.5 * (cov + cov.T) + extra
+    cov = k2 * (cov_data + extra) + inflate_sigma_m ** 2 * (Vw @ Vw.T)
+    cov = 0.5 * (cov + cov.T)
     info = np.linalg.inv(0.5 * (cov_data + cov_data.T) + extra)
     hxy = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[:2, :2]), 0.0))
     return ConstraintInformation(cov, 0.5 * (info + info.T), math.sqrt(sigma2), n, slopes, V[:, weak], L, hxy)

@@ -116,6 +116,8 @@
         landscape_ambiguity_ratio: 1.2
         min_effective_slope: 0.035
         inflate_sigma_m: 100.0
+        weak_sigma_scale: 2.5
+        inflate_below_slope: 0.015
         max_horizontal_sigma_m: 1.5
         max_yaw_sigma_deg: 1.5
         distortion_length_m: 100.0
