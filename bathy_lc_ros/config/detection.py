@@ -150,7 +150,7 @@ class VerificationConfig:
                                     "(low relief still constrains the pose). Measured on the simulated families "
                                     "(SIMULATION): of the pairs with weak directions, those with a data sigma < 0.6 "
                                     "m (= 1.5 m / 2.5) were within 2 m on low_relief (62 of 62) and flat (40 of 41); "
-                                    "on trench 17 of 18 (the other, 22 m along the axis, is caught as ambiguous). "
+                                    "on trench 17 of 18 (the other, 22 m along the axis, failed the later checks). "
                                     "0 = inflate every weak direction")
     inflate_below_slope: float = param(0.015, min=0.0, max=1.0, help="with weak_sigma_scale > 0: weak directions "
                                        "below this effective slope are still inflated to inflate_sigma_m (a safety "
