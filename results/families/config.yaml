@@ -74,7 +74,7 @@ pipeline:
       keep_multiple: false
       max_closures_per_source: 3
       max_registrations: 3
-      dr_fallback_registrations: 3
+      dr_fallback_registrations: 1
     registration:
       svd_max_matches: 20
       ransac_iterations: 1000
@@ -114,8 +114,6 @@ pipeline:
       min_effective_slope: 0.035
       inflate_sigma_m: 100.0
       weak_sigma_scale: 2.5
-      weak_yaw_sigma_deg: 5.0
-      weak_min_correction_d2: 9.0
       inflate_below_slope: 0.015
       max_horizontal_sigma_m: 1.5
       max_yaw_sigma_deg: 1.5
