@@ -79,18 +79,3 @@ def test_a_pose_dr_cannot_explain_is_rejected():
 def test_no_matches_and_no_dr_hypothesis_is_ransac_failed(f):
     s, t, _, _ = pair(f, (1.0, 1.0))
     assert verify(s, t, None, 10.0, try_dr_prior=False).status == "ransac_failed"
-
-
-def test_low_relief_closure_must_correct_dr_to_be_published():
-    """Low relief (weak regime): with DR 8 m off the closure corrects it and is published, heading released;
-    with DR already right (0.3 m) it would only add its own error: rejected as uninformative."""
-    from test_verification_registration import LOW
-
-    s, t, m, T_true = pair(LOW, (8.0, -5.0), yaw_err_deg=0.3)
-    v = verify(s, t, m, 15.0)
-    assert v.status == "closure", v.status
-    assert v.info.weak_regime and np.degrees(np.sqrt(v.closure.covariance[5, 5])) > 4.0  # heading released
-    assert geo.pose_error(v.closure.T_target_source, T_true)[0] < 1.5
-    s, t, m, T_true = pair(LOW, (0.3, 0.2), yaw_err_deg=0.1)
-    assert verify(s, t, m, 15.0).status == "uninformative"
-    assert verify(s, t, m, 15.0, weak_min_correction_d2=0.0).status == "closure"

@@ -109,23 +109,6 @@ def test_low_relief_keeps_its_scaled_data_covariance_and_relief_free_seabed_stay
     assert flat.effective_slopes[2] < 0.015 and flat.horizontal_sigmas_m[0] > 50.0
 
 
-def test_low_relief_heading_is_released_about_the_overlap_centroid():
-    """weak_yaw_sigma_deg adds heading variance about the overlap centroid: the centroid's position sigmas do not
-    change, the heading sigma does, and the position at the source origin (away from the overlap) loosens."""
-    rng = np.random.default_rng(6)
-    T_ws = geo.make_T(t=[40.0, -25.0, 0.0])  # the source origin 47 m from the overlap centroid
-    S = build_surface(cloud(LOW, rng))
-    B = geo.transform_points(geo.inv(T_ws), cloud(LOW, rng))  # the same seabed in the source frame
-    kw = dict(min_effective_slope=0.035, weak_sigma_scale=2.5, inflate_below_slope=0.015)
-    kept = constraint_information(S, B, T_ws, **kw)
-    rel = constraint_information(S, B, T_ws, weak_yaw_sigma_deg=5.0, **kw)
-    assert kept.weak_regime and rel.weak_regime
-    np.testing.assert_allclose(rel.overlap_sigmas_m, kept.overlap_sigmas_m, rtol=1e-6)
-    assert np.degrees(np.sqrt(rel.covariance[5, 5])) == pytest.approx(
-        np.hypot(np.degrees(np.sqrt(kept.covariance[5, 5])), 5.0), rel=1e-6)
-    assert rel.horizontal_sigmas_m[1] > 3.0 > rel.overlap_sigmas_m[1]  # 5 deg x 47 m at the origin
-
-
 def test_landscape_finds_the_wavelength_alternatives_of_periodic_seabed():
     rng = np.random.default_rng(4)
     T_s = geo.make_T(t=[30.0, 20.0, 0.0])

@@ -153,18 +153,6 @@ class VerificationConfig:
                                     "m (= 1.5 m / 2.5) were within 2 m on low_relief (62 of 62) and flat (40 of 41); "
                                     "on trench 17 of 18 (the other, 22 m along the axis, failed the later checks). "
                                     "0 = inflate every weak direction")
-    weak_yaw_sigma_deg: float = param(5.0, min=0.0, max=90.0, help="with weak_sigma_scale: the heading of such a "
-                                      "registration is released by this sigma about the overlap centroid (the "
-                                      "position there stays as the data say); degeneracy is then judged on that "
-                                      "position. On flat seabed closures within 1.5 m had heading errors up to "
-                                      "0.5 deg where DR's were 0.1-0.3 deg, and 7 correct closures made the ATE "
-                                      "worse than DR (12.7 -> 13.3 m, SIMULATION); 0 = keep the fitted heading")
-    weak_min_correction_d2: float = param(9.0, min=0.0, help="with weak_sigma_scale: such a low-relief closure "
-                                          "must move the pose away from DR by at least this squared Mahalanobis "
-                                          "distance under its own published covariance, else it is rejected as "
-                                          "uninformative: there its error (1-3 m) is about DR's over short travel, "
-                                          "and on flat seabed closures that agreed with DR made the ATE worse "
-                                          "than DR (SIMULATION); 0 = off")
     inflate_below_slope: float = param(0.015, min=0.0, max=1.0, help="with weak_sigma_scale > 0: weak directions "
                                        "below this effective slope are still inflated to inflate_sigma_m (a safety "
                                        "net for relief-free seabed: below every slope seen on the simulated "

@@ -26,7 +26,7 @@ from .verify import PairVerifier
 STAGES = ("embed", "candidates", "matching", "coarse", "gicp", "refine", "verification", "total")
 REJECT_REASONS = ("too_few_matches", "not_best", "ransac_failed", "implausible_coarse", "gicp_not_converged",
                   "dr_implausible", "too_few_overlap_cells", "no_improvement", "degenerate", "ambiguous",
-                  "low_pair_score", "uninformative")
+                  "low_pair_score")
 
 
 @dataclass

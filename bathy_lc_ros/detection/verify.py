@@ -176,22 +176,14 @@ class PairVerifier:
         info = constraint_information(surf_pub, Pfit_pub, T_pub, max_dist=v.fit_max_dist_m, tau=v.fit_tau_m,
                                       scale=v.covariance_scale, min_effective_slope=v.min_effective_slope,
                                       inflate_sigma_m=v.inflate_sigma_m, weak_sigma_scale=v.weak_sigma_scale,
-                                      inflate_below_slope=v.inflate_below_slope,
-                                      weak_yaw_sigma_deg=v.weak_yaw_sigma_deg, floor_trans_m=rc.cov_floor_trans_m,
+                                      inflate_below_slope=v.inflate_below_slope, floor_trans_m=rc.cov_floor_trans_m,
                                       floor_rot_deg=rc.cov_floor_rot_deg, model_error=self.model_error,
                                       distortion_sigmas=dist, cluster_m=v.cluster_m)
         if info is None:
             return Verdict("too_few_overlap_cells", None, best, hyps, None)
-        if info.weak_regime and v.weak_yaw_sigma_deg > 0:  # heading released: position at the overlap decides
-            degenerate = info.overlap_sigmas_m[1] > v.max_horizontal_sigma_m
-        else:
-            degenerate = (info.horizontal_sigmas_m[1] > v.max_horizontal_sigma_m
-                          or math.degrees(math.sqrt(info.covariance[5, 5])) > v.max_yaw_sigma_deg)
-        if degenerate:
+        if (info.horizontal_sigmas_m[1] > v.max_horizontal_sigma_m
+                or math.degrees(math.sqrt(info.covariance[5, 5])) > v.max_yaw_sigma_deg):
             return Verdict("degenerate", None, best, hyps, info, before.rms, best.fit.rms)
-        if (info.weak_regime and v.weak_min_correction_d2 > 0
-                and mahalanobis2(se3_delta(T_prior, T_pub), info.covariance) < v.weak_min_correction_d2):
-            return Verdict("uninformative", None, best, hyps, info, before.rms, best.fit.rms)
         if v.ambiguity:
             rival, land_ratio = self._rival(best, hyps, info, T_prior, C_dr, Ps, Pt, Pfit, surface)
             if rival is not None or land_ratio <= v.landscape_ambiguity_ratio:

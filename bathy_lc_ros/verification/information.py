@@ -35,8 +35,6 @@ class ConstraintInformation(NamedTuple):
     weak_directions: np.ndarray  # (6, k) unit eigenvectors (scaled, about the overlap centroid: metres, rad x L)
     lever_arm_m: float  # RMS horizontal radius of the overlap about its centroid, used to scale rotations
     horizontal_sigmas_m: np.ndarray  # (2,) ascending: sqrt of the eigenvalues of the (inflated) x-y block
-    weak_regime: bool = False  # low relief: scaled data covariance, heading released about the overlap centroid
-    overlap_sigmas_m: np.ndarray | None = None  # (2,) ascending horizontal sigmas of the overlap centroid's position
 
 
 def residual_jacobians(surface: Surface, source_points: np.ndarray, T_target_source: np.ndarray,
@@ -99,7 +97,6 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
                            max_dist: float = 3.0, tau: float = 1.0, scale: float = 1.0,
                            min_effective_slope: float = 0.03, inflate_sigma_m: float = 100.0,
                            weak_sigma_scale: float = 0.0, inflate_below_slope: float = 0.0,
-                           weak_yaw_sigma_deg: float = 0.0,
                            floor_trans_m: float = 0.0, floor_rot_deg: float = 0.0,
                            model_error: tuple[float, float, float, float] | None = None,
                            distortion_sigmas: tuple[float, float] | None = None,
@@ -113,9 +110,7 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
     Weak directions (effective slope < ``min_effective_slope``) get ``inflate_sigma_m``; with ``weak_sigma_scale``
     > 0 only those below ``inflate_below_slope`` do, and a registration with weak directions above it keeps its
     data covariance scaled by ``weak_sigma_scale`` (sigma) as a whole: low relief still constrains the pose, the
-    information is only less trustworthy there; its heading is then released (``weak_yaw_sigma_deg`` about the
-    overlap centroid, where it does not loosen the position): low relief fixes where the overlap is better than
-    it fixes the heading, which DR usually knows better."""
+    information is only less trustworthy there."""
     r, J, P = residual_jacobians(surface, source_points, T_target_source, max_dist, tau, distortion_sigmas is not None)
     n = len(r)
     if n < 12:
@@ -135,8 +130,7 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
     slopes = np.sqrt(lam / lam.max())
     weak = slopes < min_effective_slope
     hard = weak & (slopes < inflate_below_slope) if weak_sigma_scale > 0 else weak
-    weak_regime = bool(weak_sigma_scale > 0 and (weak & ~hard).any())
-    k2 = weak_sigma_scale ** 2 if weak_regime else 1.0
+    k2 = weak_sigma_scale ** 2 if (weak & ~hard).any() else 1.0
     # a weak direction (scaled, about c) in the pose's coordinates (about the source origin): Ad(translation c)
     Vw = adjoint(make_T(t=c)) @ (V[:, hard] / D[:, None])
     prior = np.zeros((J.shape[1], J.shape[1]))
@@ -152,19 +146,8 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
     extra = np.diag(np.array([floor_trans_m] * 3 + [math.radians(floor_rot_deg)] * 3) ** 2)
     if model_error is not None:
         extra = extra + model_error_covariance(c, *model_error)
-    cov = k2 * cov_data + extra + inflate_sigma_m ** 2 * (Vw @ Vw.T)  # the model error is calibrated already
-    if weak_regime and weak_yaw_sigma_deg > 0:
-        # a yaw about c as a right perturbation about the source origin: rho = -phi x c
-        v = np.array([c[1], -c[0], 0.0, 0.0, 0.0, 1.0])
-        cov = cov + math.radians(weak_yaw_sigma_deg) ** 2 * np.outer(v, v)
+    cov = k2 * (cov_data + extra) + inflate_sigma_m ** 2 * (Vw @ Vw.T)
     cov = 0.5 * (cov + cov.T)
-    Jc_pos = np.hstack([np.eye(3), -_skew(c)])  # position of c under a right perturbation: rho + phi x c
-    sc = np.sqrt(np.maximum(np.linalg.eigvalsh((Jc_pos @ cov @ Jc_pos.T)[:2, :2]), 0.0))
     info = np.linalg.inv(0.5 * (cov_data + cov_data.T) + extra)
     hxy = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[:2, :2]), 0.0))
-    return ConstraintInformation(cov, 0.5 * (info + info.T), math.sqrt(sigma2), n, slopes, V[:, weak], L, hxy,
-                                 weak_regime, sc)
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return ConstraintInformation(cov, 0.5 * (info + info.T), math.sqrt(sigma2), n, slopes, V[:, weak], L, hxy)

@@ -117,8 +117,6 @@
         min_effective_slope: 0.035
         inflate_sigma_m: 100.0
         weak_sigma_scale: 2.5
-        weak_yaw_sigma_deg: 5.0
-        weak_min_correction_d2: 9.0
         inflate_below_slope: 0.015
         max_horizontal_sigma_m: 1.5
         max_yaw_sigma_deg: 1.5
