@@ -54,9 +54,8 @@ class MatchingConfig:
     max_registrations: int = param(3, min=1, help="candidates of one source registered and verified, in order of "
                                    "match count then DR distance, until one (or max_closures_per_source) verifies; "
                                    "the rest are not_best")
-    dr_fallback_registrations: int = param(3, min=0, help="learned mode: when no candidate with enough matches "
-                                           "verified, this many of the candidates not registered yet (below "
-                                           "min_matches or beyond max_registrations; nearest DR centre first) are "
+    dr_fallback_registrations: int = param(1, min=0, help="learned mode: when no candidate with enough matches "
+                                           "verified, this many of the others (nearest DR centre first) are "
                                            "registered by GICP from the DR prior alone and verified the same way, "
                                            "so that the learned front-end never loses a pair DR + GICP gets (low-"
                                            "relief seabed where the descriptors do not separate); 0 = off")

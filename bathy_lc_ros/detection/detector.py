@@ -197,27 +197,23 @@ class LoopClosureDetector:
         xy = submap.T_odom_submap[:2, 3]
         dr_dist = lambda tid: float(np.hypot(*(self._submaps[tid].T_odom_submap[:2, 3] - xy)))
         accepted.sort(key=lambda a: (-a[0], dr_dist(a[1]), a[1]))
+        few.sort(key=lambda a: (dr_dist(a[1]), a[1]))
         st._add("matching", time.perf_counter() - t0)
 
         closures: list[LoopClosure] = []
-        tried, untried = 0, []  # untried: (matches, target id, reason) not registered yet
+        tried = 0
         for n, tid, m in accepted:
             n, score = (n, float("nan")) if learned else (0, float(n))
             enough = len(closures) >= (mc.max_closures_per_source if mc.keep_multiple else 1)
             if enough or tried >= mc.max_registrations:
-                if learned and not enough:
-                    untried.append((n, tid, "not_best"))
-                else:
-                    self._reject(tid, n, "not_best", score=score)
+                self._reject(tid, n, "not_best", score=score)
                 continue
             tried += 1
             self._register(submap, self._submaps[tid], m, n, closures, score)
-        # GICP from DR alone on the nearest candidates not registered yet: what the descriptors missed
-        untried = sorted(untried + [(n, tid, "too_few_matches") for n, tid in few], key=lambda u: (dr_dist(u[1]), u[1]))
         fallback = mc.dr_fallback_registrations if not closures else 0
-        for i, (n, tid, reason) in enumerate(untried):
+        for i, (n, tid) in enumerate(few):  # GICP from DR alone: what the descriptors missed
             if i >= fallback or closures:
-                self._reject(tid, n, reason)
+                self._reject(tid, n, "too_few_matches")
                 continue
             st.dr_fallback_registrations += 1
             self._register(submap, self._submaps[tid], None, n, closures)
