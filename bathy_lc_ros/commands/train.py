@@ -65,6 +65,10 @@ def run(args) -> int:
     from ..io.outputs import check_writable_dir
     out = args.output
     check_writable_dir(out, "--output")  # before hours of work
+    init = cfg.learning.train.init_weights
+    if init and init != "default" and not Path(init).is_file():
+        from ..cli import UserError
+        raise UserError(f"learning.train.init_weights: {init} is not a file (a .safetensors, or 'default')")
     dump_yaml(cfg, out / "run_config.yaml")
     t0 = time.perf_counter()
     train_pairs, val_pairs, per_mission = [], [], []

@@ -15,29 +15,24 @@ from pathlib import Path
 import torch
 
 
-def _pairs(run: Path, tag: str, n: int) -> list:
+def _val_pairs(run: Path, tag: str, i: int) -> list:
     from .dataset import load_pairs
-    return [p for i in range(n) for p in load_pairs(run / "data" / f"{tag}{i}_val.npz")]
-
-
-def _one(run: Path, i: int) -> list:
-    from .dataset import load_pairs
-    return load_pairs(run / "data" / f"h{i}_val.npz")
+    return load_pairs(run / "data" / f"{tag}{i}_val.npz")
 
 
 def compare(run: Path, weights: list[str]) -> dict:
     from ..config.base import load_yaml
     from ..config.training_run import TrainingRunConfig
     from .dataset import PairDataset
-    from .report import family
+    from .report import heldout_by_family
     from .train import evaluate
     from .weights import DEFAULT_WEIGHTS, load_model
 
     cfg = load_yaml(TrainingRunConfig, run / "run_config.yaml")
     tc, mc, R = cfg.learning.train, cfg.learning.model, cfg.learning.data.cloud_radius_m
-    sets = {"validation": (_pairs(run, "m", len(cfg.missions)), tc.seed + 1)}
+    sets = {"validation": ([p for i in range(len(cfg.missions)) for p in _val_pairs(run, "m", i)], tc.seed + 1)}
     for i, spec in enumerate(cfg.heldout_missions):  # the run's per-mission sets, as train() evaluates them
-        sets[spec] = (_one(run, i), tc.seed + 2)
+        sets[spec] = (_val_pairs(run, "h", i), tc.seed + 2)
     torch.set_num_threads(tc.num_threads)
     out = {}
     for w in weights:
@@ -49,13 +44,8 @@ def compare(run: Path, weights: list[str]) -> dict:
                                              tc.batch_size, shuffle=False)
             ev = evaluate(net, dl, tc, torch.device("cpu"), tc.max_val_pairs)
             res[name] = {"precision": ev["precision"], "val_pairs": ev["val_pairs"]}
-        fams: dict[str, list[float]] = {}
-        for spec in cfg.heldout_missions:
-            a = fams.setdefault(family(spec), [0.0, 0.0])
-            a[0] += res[spec]["precision"] * res[spec]["val_pairs"]
-            a[1] += res[spec]["val_pairs"]
-        out[str(w)] = {"sets": res, "heldout_by_family": {f: s / n for f, (s, n) in fams.items() if n},
-                       "metadata": meta}
+        held = {spec: res[spec] for spec in cfg.heldout_missions}
+        out[str(w)] = {"sets": res, "heldout_by_family": heldout_by_family({"heldout": held}), "metadata": meta}
     return out
 
 
