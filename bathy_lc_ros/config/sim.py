@@ -6,7 +6,7 @@ given with ``--config`` overrides a preset key by key (same nesting as :func:`ba
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from .base import ConfigError, param
 
@@ -134,7 +134,8 @@ class SurveyConfig:
 
     The vehicle starts at the world origin at the start of line 0, heading ``line_heading_deg``; lines are
     stacked to the left (``+90 deg``) of that heading, spaced ``swath_width * (1 - overlap)``. Revisit lines run
-    through the surveyed rectangle at ``revisit_angle_deg`` to the lines, after the lawn-mower.
+    through the surveyed rectangle at ``revisit_angle_deg`` to the lines, after the lawn-mower. A repeat survey
+    (:class:`RepeatConfig`) shifts the whole plan across-track.
     """
 
     speed_mps: float = param(2.0, min=1.5, max=2.5, help="Vehicle speed over ground, m/s.")
@@ -243,6 +244,39 @@ class DrConfig:
 
 
 @dataclass(frozen=True)
+class RepeatConfig:
+    """Repeat survey of an earlier simulated mission (same preset and overrides, seed ``of_seed``).
+
+    Same terrain (the prior's terrain rng stream and extent: bit-identical heights), fresh motion / DR / MBES
+    noise, the whole plan shifted ``line_offset_m`` to the left of the line heading, a start ``delay_days``
+    after the prior's ``survey.start_time_s``, and DR starting ``start_error_m`` off the true start in direction
+    ``start_error_heading_deg`` (a bad surface GPS fix). Ground truth stays in the prior's world frame; the
+    ``odom`` frame's origin nominally coincides with it (DR error at the start = the start error).
+    """
+
+    of_seed: int = param(-1, min=-1, max=2**63 - 1, help="Seed of the prior mission; -1 = not a repeat.")
+    line_offset_m: float = param(0.0, min=-5000.0, max=5000.0,
+                                 help="Across-track shift of the whole plan, to the left of the line heading, m "
+                                      "(|offset| <= terrain.margin_m).")
+    start_error_m: float = param(0.0, min=0.0, max=10000.0, help="DR start position error (GPS fix), m.")
+    start_error_heading_deg: float = param(30.0, min=-360.0, max=360.0,
+                                           help="Direction of the DR start error (ENU yaw), deg.")
+    delay_days: float = param(30.0, min=0.0, max=3650.0,
+                              help="Start of the repeat after the prior mission's start, days.")
+
+    @property
+    def enabled(self) -> bool:
+        return self.of_seed >= 0
+
+    def check(self) -> None:
+        if not self.enabled:
+            changed = [f.name for f in fields(self) if f.name != "of_seed" and getattr(self, f.name) != f.default]
+            if changed:
+                raise ConfigError(f"{changed[0]}: only for a repeat survey (set repeat.of_seed to the prior "
+                                  f"mission's seed)")
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """A complete simulated mission."""
 
@@ -251,3 +285,11 @@ class SimConfig:
     survey: SurveyConfig = param(factory=SurveyConfig, help="Survey pattern and vehicle motion.")
     mbes: MbesConfig = param(factory=MbesConfig, help="Multibeam echosounder.")
     dr: DrConfig = param(factory=DrConfig, help="Dead-reckoning error model.")
+    repeat: RepeatConfig = param(factory=RepeatConfig, help="Repeat survey of an earlier mission (off by default).")
+
+    def check(self) -> None:
+        rp = self.repeat
+        if rp.enabled and abs(rp.line_offset_m) > self.terrain.margin_m:
+            raise ConfigError(f"repeat.line_offset_m: {rp.line_offset_m:g} m is more than terrain.margin_m "
+                              f"({self.terrain.margin_m:g} m): the shifted lines would leave the prior "
+                              f"mission's terrain")

@@ -7,6 +7,8 @@ Bag topics (all stamps = the simulated time; bag log time = header stamp):
 - ``/gt/odom`` and ``/dr/odom`` ``nav_msgs/msg/Odometry``: ``odom`` -> ``base_link`` at ``survey.odom_rate_hz``
   (ground truth: odom = world, which coincides with odom at mission start), twist = body velocity
   (true / DVL-measured);
+  a repeat survey (``repeat`` config) keeps the prior mission's world and terrain: its plan is shifted
+  across-track and DR may start off the true start (``repeat`` in the sidecar);
 - ``/tf_static`` ``tf2_msgs/msg/TFMessage``: ``base_link`` -> ``mbes_link`` (see :mod:`bathy_lc_ros.sim.mbes`).
 
 ``BAG.mission.json`` (next to the bag directory) records the preset, seed, terrain, survey size, drift
@@ -149,7 +151,13 @@ def simulate_mission(cfg: SimConfig, seed: int, progress: bool = False) -> Missi
     validate(cfg)
     t_wall = time.perf_counter()
     seed = int(seed)
+    rp = cfg.repeat
     r_terrain, r_motion, r_dr, r_mbes = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
+    if rp.enabled:
+        # The prior mission's terrain stream; motion/DR/MBES from a stream no plain mission uses (fresh noise
+        # even when seed == of_seed).
+        r_terrain = np.random.default_rng(np.random.SeedSequence(rp.of_seed).spawn(4)[0])
+        r_motion, r_dr, r_mbes = (np.random.default_rng(s) for s in np.random.SeedSequence([seed, 1]).spawn(3))
     sv, mb = cfg.survey, cfg.mbes
     half = math.radians(mb.swath_deg) / 2.0
     if sv.mode == "altitude":
@@ -161,13 +169,17 @@ def simulate_mission(cfg: SimConfig, seed: int, progress: bool = False) -> Missi
                               f"(terrain.mean_depth_m {cfg.terrain.mean_depth_m:g} m; min_altitude_m "
                               f"{sv.min_altitude_m:g} m)")
     plan = plan_survey(sv, mb.swath_deg, plan_alt)
-    # Terrain extent: the track plus the swath half-width (at the deepest expected altitude) plus the margin.
+    # Terrain extent: the track plus the swath half-width (at the deepest expected altitude) plus the margin;
+    # a repeat uses the prior's (un-shifted) plan, so its terrain is the prior's grid.
     s = np.arange(0.0, plan.path.length + 5.0, 5.0)
     xy, _, _ = plan.path.sample(s)
     exp_alt = plan_alt + (0.0 if sv.mode == "altitude" else 60.0)
     reach = min(exp_alt * math.tan(half) * 1.15 + 2.0, mb.max_range_m) + cfg.terrain.margin_m
     extent = (xy[:, 0].min() - reach, xy[:, 0].max() + reach, xy[:, 1].min() - reach, xy[:, 1].max() + reach)
     terrain = generate_terrain(cfg.terrain, extent, r_terrain)
+    if rp.enabled and rp.line_offset_m:  # the repeat's own lines, across-track on that terrain
+        plan = plan_survey(sv, mb.swath_deg, plan_alt, line_offset_m=rp.line_offset_m)
+    offset_xy = plan.rect[0]  # where line 0 starts: the true start
     footprint = survey_footprint(plan)
     for fam, axis in terrain.info.get("axes", {}).items():
         if not axis_crosses_rectangle(axis, footprint):
@@ -184,8 +196,16 @@ def simulate_mission(cfg: SimConfig, seed: int, progress: bool = False) -> Missi
     gt_poses = poses_from_state(xyz, rpy)
     v_body = np.einsum("kji,kj->ki", gt_poses[:, :3, :3], v_w)
     dr = simulate_dr(cfg.dr, t_odom, xyz, rpy, v_w, v_body, r_dr)
+    start_error_xy = np.zeros(2)
+    if rp.enabled and rp.start_error_m:
+        # A bad surface fix: DR (odom frame, origin nominally = world) starts start_error off the true start.
+        h = math.radians(rp.start_error_heading_deg)
+        start_error_xy = rp.start_error_m * np.array([math.cos(h), math.sin(h)])
+        dr.xyz[:, :2] += start_error_xy
     dr_poses = poses_from_state(dr.xyz, dr.rpy)
     start_ns = int(round(sv.start_time_s * 1e9))
+    if rp.enabled:
+        start_ns += int(round(rp.delay_days * 86400.0 * 1e9))  # integer ns: the delay is exact
     odom_stamps = start_ns + np.round(t_odom * 1e9).astype(np.int64)
 
     # Ping times: the ping period follows the two-way time of the outer beam (flat seabed at the current
@@ -223,6 +243,8 @@ def simulate_mission(cfg: SimConfig, seed: int, progress: bool = False) -> Missi
         gt_ping_poses=ping_poses, gt_twist=v_body, dr_twist=dr.v_body, plan=plan)
     drift = drift_statistics(t_odom, xyz, rpy[:, 2], dr.xyz, dr.rpy[:, 2])
     n_pts = int(sum(len(p.points) for p in pings))
+    world = (f"ENU world = the prior mission's world (seed {rp.of_seed}), odom origin nominally = world origin "
+             f"(DR starts repeat.start_error_xy_m off the true start)" if rp.enabled else "ENU world = odom at start")
     mission.metadata = {
         "preset": cfg.name, "seed": seed, "description": _describe(cfg.name),
         "terrain": {**terrain.info, "surveyed": surveyed_terrain_stats(terrain, footprint)},
@@ -248,13 +270,19 @@ def simulate_mission(cfg: SimConfig, seed: int, progress: bool = False) -> Missi
         "lines": _line_table(mission),
         "odometry": {"rate_hz": sv.odom_rate_hz, "num_samples": int(K)},
         "frames": {"odom": ODOM_FRAME, "base": BASE_FRAME, "sonar": SONAR_FRAME,
-                   "convention": "ENU world = odom at start; base_link x fwd y left z up; mbes_link axes = "
+                   "convention": world + "; base_link x fwd y left z up; mbes_link axes = "
                                  "base_link axes, beams (0, -sin th, -cos th), th port<0 starboard>0"},
         "topics": {PING_TOPIC: "sensor_msgs/msg/PointCloud2", GT_TOPIC: "nav_msgs/msg/Odometry",
                    DR_TOPIC: "nav_msgs/msg/Odometry", TF_STATIC_TOPIC: "tf2_msgs/msg/TFMessage"},
         "timing_s": {"terrain": t_terrain, "total": t_total},
         "config": to_dict(cfg),
     }
+    if rp.enabled:
+        mission.metadata["repeat"] = {
+            "of_seed": rp.of_seed, "prior_preset": cfg.name, "line_offset_m": rp.line_offset_m,
+            "line_offset_xy_m": offset_xy.tolist(), "start_error_m": rp.start_error_m,
+            "start_error_heading_deg": rp.start_error_heading_deg, "start_error_xy_m": start_error_xy.tolist(),
+            "delay_days": rp.delay_days, "prior_start_time_s": sv.start_time_s, "start_time_ns": start_ns}
     return mission
 
 

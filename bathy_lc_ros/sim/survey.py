@@ -8,6 +8,7 @@ Pose convention: ``T_world_base`` with R = Rz(yaw) Ry(pitch) Rx(roll) (REP 103; 
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -134,15 +135,26 @@ class SurveyPlan:
     revisit_segments: list[tuple[np.ndarray, np.ndarray]]
 
 
+def shifted_plan(plan: SurveyPlan, d: np.ndarray) -> SurveyPlan:
+    """``plan`` translated by the horizontal vector ``d`` (lines, turns, rectangle and revisit lines)."""
+    d = np.asarray(d, dtype=float)
+    segs = [dataclasses.replace(s, start=s.start + d) for s in plan.path.segments]
+    origin, axes, L, W = plan.rect
+    return dataclasses.replace(plan, path=Path2D(segs), rect=(origin + d, axes, L, W),
+                               revisit_segments=[(p + d, q + d) for p, q in plan.revisit_segments])
+
+
 def nominal_swath_width(altitude_m: float, swath_deg: float) -> float:
     return 2.0 * altitude_m * math.tan(math.radians(swath_deg) / 2.0)
 
 
-def plan_survey(cfg: SurveyConfig, swath_deg: float, planning_altitude_m: float | None = None) -> SurveyPlan:
+def plan_survey(cfg: SurveyConfig, swath_deg: float, planning_altitude_m: float | None = None,
+                line_offset_m: float = 0.0) -> SurveyPlan:
     """Lawn-mower + revisit lines in the horizontal plane (starts at the origin).
 
     The line spacing comes from the nominal swath width at ``planning_altitude_m`` (default: the altitude in
-    altitude mode; depth mode passes the expected altitude over the mean seabed).
+    altitude mode; depth mode passes the expected altitude over the mean seabed). ``line_offset_m``: the whole
+    plan shifted that far to the left of the line heading (a repeat survey; it then starts at offset * n).
     """
     alt = planning_altitude_m if planning_altitude_m is not None else cfg.altitude_m
     sw = nominal_swath_width(max(alt, 1.0), swath_deg)
@@ -203,8 +215,9 @@ def plan_survey(cfg: SurveyConfig, swath_deg: float, planning_altitude_m: float 
         segs.append(Segment("line", p, h, float(np.hypot(*(q - p))), line_id=cfg.num_lines + k, revisit=True))
         rev_segments.append((p, q))
         pose = segs[-1].end()
-    return SurveyPlan(Path2D(segs), spacing, sw, cfg.num_lines, m, (np.zeros(2), np.stack([e, n]), L, W),
+    plan = SurveyPlan(Path2D(segs), spacing, sw, cfg.num_lines, m, (np.zeros(2), np.stack([e, n]), L, W),
                       rev_segments)
+    return shifted_plan(plan, line_offset_m * n) if line_offset_m else plan
 
 
 def rpy_to_R_batch(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
