@@ -21,11 +21,12 @@ from .detection.detector import LoopClosureDetector
 from .embed_ahead import EmbedAhead
 from .io import messages as M
 from .io.bags import BagError, BagWriter
-from .io.typestore import LOOP_CLOSURE, SUBMAP
+from .io.typestore import LOOP_CLOSURE, SUBMAP, SUBMAP_FEATURES
 from .ingest.health import InputHealth
 from .ingest.mission_bag import (InputStats, first_ping_frame, iter_pings, no_submap_reason, open_mission, read_dr,
                                  read_extrinsic)
 from .ingest.odometry import OdometryBuffer
+from .ingest.prior_map import PriorMap, load_prior_maps, to_message_ids, weights_sha256
 from .submaps import SubmapBuilder
 from .types import LoopClosure, Submap, SubmapFeatures, Trajectory
 from .viz import reduce_submap, write_viz
@@ -44,6 +45,7 @@ class PipelineResult:
     corrected: Trajectory | None = None
     submap_poses_map: dict[int, np.ndarray] = field(default_factory=dict)
     input_stats: InputStats = field(default_factory=InputStats)
+    prior_maps: list[PriorMap] = field(default_factory=list)
     detector_stats: dict = field(default_factory=dict)
     backend_stats: dict = field(default_factory=dict)
     timings_s: dict = field(default_factory=lambda: defaultdict(float))
@@ -96,6 +98,13 @@ class OfflinePipeline:
         res.input_stats = InputStats(health=InputHealth(cfg.input, seed=cfg.submaps.seed))
         t_start = time.perf_counter()
         reader = open_mission(input_bag, cfg.topics)  # bad bags fail before anything starts
+        learned = cfg.detection.matching.mode == "learned"
+        self.weights_sha = weights_sha256(cfg.embedding.weights) if learned else ""
+        try:
+            res.prior_maps = load_prior_maps(cfg.prior_map.bags, cfg.topics, self.weights_sha if learned else None)
+        except BaseException:
+            reader.close()
+            raise
         try:
             ahead, embed = self._start_embedding()
             try:
@@ -129,11 +138,15 @@ class OfflinePipeline:
                                                 max_gap_ns=int(cfg.input.dr_max_gap_s * 1e9))
         res.timings_s["read_dr"] += time.perf_counter() - t0
         ahead.wait_ready()  # bad weights fail here, before the output bag exists
+        _embed_prior_maps(res.prior_maps, ahead)
         writer = BagWriter(output_bag, storage).open() if output_bag else None
         try:
             builder = SubmapBuilder(cfg.submaps, T_base_sonar=T_base_sonar)
-            detector = LoopClosureDetector(cfg.detection, embed, cfg.drift)
+            detector = LoopClosureDetector(cfg.detection, embed, cfg.drift, prior_map=cfg.prior_map)
             graph = PoseGraph(cfg.backend, cfg.drift)
+            for pm in res.prior_maps:
+                detector.add_prior_map(pm)
+                graph.add_prior_map(pm.submaps, cfg.prior_map)
             self.self_check = SelfCheckedGraph(cfg.backend, cfg.submaps.radius_m)
             n_pings = reader.message_count(cfg.topics.pings)
             bar = _progress(n_pings, progress)
@@ -206,6 +219,10 @@ class OfflinePipeline:
         res.submaps.append(sm)
         if writer is not None:
             writer.write(self.cfg.topics.submaps, sm.stamp_ns, M.submap_msg(sm, self.cfg.frames.odom), SUBMAP)
+            if sm.features is not None:  # cached: this bag can serve as a prior map without the network
+                writer.write(self.cfg.topics.submap_features, sm.stamp_ns,
+                             M.submap_features_msg(sm.id, sm.stamp_ns, sm.features, self.weights_sha,
+                                                   self.cfg.frames.odom), SUBMAP_FEATURES)
 
     def _on_submap(self, sm, detector, graph, writer, res, on_closure, bar) -> None:
         self._record_submap(sm, graph, writer, res)
@@ -238,7 +255,8 @@ class OfflinePipeline:
             if writer is not None and pair not in res.written:
                 res.written.add(pair)
                 writer.write(self.cfg.topics.loop_closures, joined.source_stamp_ns,
-                             M.loop_closure_msg(joined, self.cfg.frames.odom), LOOP_CLOSURE)
+                             M.loop_closure_msg(to_message_ids(joined, res.prior_maps), self.cfg.frames.odom),
+                             LOOP_CLOSURE)
             if on_closure is not None:
                 on_closure(joined)
         res.closures_rejected_by_backend = res.closures_offered - len(res.closures)
@@ -263,6 +281,18 @@ class OfflinePipeline:
                      "geometry_msgs/msg/PoseArray")
         write_viz(writer, self.cfg, graph, {sm.id: reduce_submap(sm.points, self.cfg.viz) for sm in res.submaps},
                   stamp, cloud=True)  # /loop_closures/markers + /slam/map_cloud of the final graph
+
+
+def _embed_prior_maps(maps: list[PriorMap], ahead: EmbedAhead) -> None:
+    """Features for the prior submaps their bag did not cache (other weights, an older bag), by the network."""
+    todo = [sm for pm in maps for sm in pm.submaps if sm.features is None]
+    if not todo or ahead.embed is _no_features:
+        return
+    log.info("embedding %d prior-map submaps without cached features", len(todo))
+    for sm in todo:
+        ahead.submit(sm)
+    for _ in ahead.drain():
+        pass
 
 
 def _merge_submap_poses(path: Trajectory, res: PipelineResult) -> Trajectory:

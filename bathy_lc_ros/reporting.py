@@ -10,6 +10,7 @@ import numpy as np
 
 from .config.base import dump_yaml
 from .config.pipeline import PipelineConfig
+from .ingest.prior_map import split_id
 from .pipeline import PipelineResult
 
 
@@ -29,7 +30,11 @@ def summary_dict(res: PipelineResult, cfg: PipelineConfig, input_bag, output_bag
         "detector": _jsonable(res.detector_stats), "backend": _jsonable(res.backend_stats),
         "consistency_rms_before_mean_m": float(np.mean(before)) if lcs else None,
         "consistency_rms_after_mean_m": float(np.mean(after)) if lcs else None,
-        "closures": [{"source_id": lc.source_id, "target_id": lc.target_id, "num_matches": lc.num_matches,
+        "prior_maps": [{"name": pm.name, "path": str(pm.path), "submaps": len(pm.submaps),
+                        "features_cached": pm.features_cached,
+                        "closures": sum(1 for lc in lcs if lc.target_map == pm.name)} for pm in res.prior_maps],
+        "closures": [{"source_id": lc.source_id, "target_id": split_id(lc.target_id)[1], "target_map": lc.target_map,
+                      "num_matches": lc.num_matches,
                       "rms_before_m": lc.consistency_rms_before, "rms_after_m": lc.consistency_rms_after,
                       "t_target_source": np.asarray(lc.T_target_source)[:3, 3].round(3).tolist()} for lc in lcs],
         "timings_s": {k: round(v, 3) for k, v in res.timings_s.items()},
@@ -77,7 +82,9 @@ def print_summary(summary: dict) -> None:
             ("registered from DR alone (too few matches)", summary["detector"].get("dr_fallback_registrations", "-")),
             ("closures accepted", summary["closures_accepted"]),
             ("closures rejected (detector)", _rejected(summary["detector"])),
-            ("closures rejected (back-end)", summary["closures_rejected_by_backend"])]
+            ("closures rejected (back-end)", summary["closures_rejected_by_backend"]),
+            *((f"prior map {m['name']}", f"{m['submaps']} submaps ({m['features_cached']} with cached features), "
+               f"{m['closures']} closures onto it") for m in summary.get("prior_maps", []))]
     if summary["consistency_rms_before_mean_m"] is not None:
         rows.append(("consistency RMS before → after",
                      f"{summary['consistency_rms_before_mean_m']:.2f} m → {summary['consistency_rms_after_mean_m']:.2f} m"))

@@ -63,3 +63,4 @@ class LoopClosure:
     consistency_rms_before: float
     consistency_rms_after: float
     T_target_source_coarse: np.ndarray | None = None  # after SVD/RANSAC, before GICP
+    target_map: str = ""  # "": the target is a submap of this mission; else the prior map it belongs to

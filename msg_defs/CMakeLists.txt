@@ -11,6 +11,7 @@ find_package(sensor_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Submap.msg"
   "msg/LoopClosure.msg"
+  "msg/SubmapFeatures.msg"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs sensor_msgs
 )
 

@@ -62,6 +62,8 @@ class PoseGraph(ClosureSelection):
         self._last = ClosureChanges()
         self._isam = self._new_isam()
         self._estimate = gtsam.Values()  # last good iSAM2 estimate
+        self._first = 0  # position of this mission's first submap (prior-map submaps come first)
+        self._offset_cov: np.ndarray | None = None  # the unknown odom -> prior-map offset (world frame)
 
     # ------------------------------------------------------------------ factors in force
     @property
@@ -89,6 +91,43 @@ class PoseGraph(ClosureSelection):
         sig = np.sqrt(np.diag(self.drift.segment_covariance(distance_m)))
         return gtsam.noiseModel.Diagonal.Sigmas(sig[_PERM])  # gtsam order
 
+    def add_prior_map(self, submaps, config=None) -> None:
+        """Submaps of an earlier mission (``Submap``-like: internal ``id``, ``stamp_ns``, ``T_odom_submap`` = its
+        corrected T_map_submap), before this mission's first submap. Their poses are held by tight priors; this
+        mission's first submap gets a prior as loose as the unknown offset between the frames
+        (``PriorMapConfig``), so closures onto them correct it; PCM's cycles through that offset carry its
+        covariance (a closure onto the prior map and one within this mission never contradict each other)."""
+        from ..config.prior_map import PriorMapConfig
+        from ..ingest.prior_map import offset_covariance
+
+        if len(self._nodes) > self._first:
+            raise ValueError("prior maps are added before this mission's first submap")
+        c = config or PriorMapConfig()
+        sig = np.r_[np.full(3, np.radians(c.pose_sigma_deg)), np.full(3, c.pose_sigma_m)]
+        fixed = np.eye(6) * 1e-8  # PCM: the prior map's relative poses are known (its closures' errors dominate)
+        g, vals = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        for sm in submaps:
+            sid = int(sm.id)
+            if sid in self._index:
+                raise ValueError(f"duplicate submap id {sid}")
+            T = check_T(sm.T_odom_submap, f"prior submap {sid} T_map_submap")
+            g.add(gtsam.PriorFactorPose3(_key(sid), _pose3(T), gtsam.noiseModel.Diagonal.Sigmas(sig)))
+            vals.insert(_key(sid), _pose3(T))
+            node = _SubmapNode(sid, int(sm.stamp_ns), T, None)
+            self._index[sid] = len(self._nodes)
+            self._nodes.append(node)
+            self._track_add(node, segment_cov=fixed)
+        if g.size() and self._update(g, vals) is None:
+            raise RuntimeError("iSAM2 update failed while adding the prior map")
+        self._base.push_back(g)
+        self._graph_cache = None
+        self._first = len(self._nodes)
+        self._offset_cov = offset_covariance(c)
+
+    @property
+    def _mission(self) -> list[_SubmapNode]:
+        return self._nodes[self._first:]
+
     def add_submap(self, submap_id: int, stamp_ns: int, T_odom_submap: np.ndarray,
                    travelled_m: float | None = None) -> None:
         """Add the next submap (its centre-ping DR pose). Ids and stamps must strictly increase."""
@@ -104,9 +143,11 @@ class PoseGraph(ClosureSelection):
         T_odom_submap = check_T(T_odom_submap, f"submap {submap_id} T_odom_submap")
         node = _SubmapNode(submap_id, stamp_ns, T_odom_submap, None if travelled_m is None else float(travelled_m))
         new_graph, new_values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        if not self._nodes:
+        if len(self._nodes) == self._first:
             c = self.config
             sig = np.r_[np.full(3, np.radians(c.prior_sigma_rot_deg)), np.full(3, c.prior_sigma_trans_m)]
+            if self._offset_cov is not None:  # onto a prior map: as loose as the offset between the frames
+                sig = np.maximum(sig, np.sqrt(np.diag(self._offset_cov))[_PERM])
             new_graph.add(gtsam.PriorFactorPose3(_key(submap_id), _pose3(T_odom_submap),
                                                  gtsam.noiseModel.Diagonal.Sigmas(sig)))
             T_map_submap_init = T_odom_submap
@@ -134,16 +175,18 @@ class PoseGraph(ClosureSelection):
         self._graph_cache = None
         self._index[submap_id] = len(self._nodes)
         self._nodes.append(node)
-        self._track_add(node)
+        self._track_add(node, segment_cov=self._offset_cov if len(self._nodes) == self._first + 1 else None)
         self._last = ClosureChanges()
 
-    def _track_add(self, node: _SubmapNode) -> None:
-        """The drift track (prefix sums of the DR covariance, odom frame) that PCM's cycles use."""
+    def _track_add(self, node: _SubmapNode, segment_cov: np.ndarray | None = None) -> None:
+        """The drift track (prefix sums of the DR covariance, odom frame) that PCM's cycles use; ``segment_cov``
+        (odom frame) replaces the drift model's for the segment ending here."""
         n = len(self._nodes) - 1
         if n >= len(self._T_odom):
             self._T_odom = np.concatenate([self._T_odom, np.zeros_like(self._T_odom)])
             self._S = np.concatenate([self._S, np.zeros_like(self._S)])
-        self._track.add(node.id, node.T_odom_submap, node.travelled_m)
+        self._track.add(node.id, node.T_odom_submap, node.travelled_m,
+                        None if segment_cov is None or n == 0 else segment_cov)
         A = geo.adjoint(node.T_odom_submap)  # relative_covariance is in the later pose's frame: back to odom
         self._T_odom[n] = node.T_odom_submap
         self._S[n] = A @ self._track.relative_covariance(self._nodes[0].id, node.id) @ A.T
@@ -184,7 +227,8 @@ class PoseGraph(ClosureSelection):
             self._update(gtsam.NonlinearFactorGraph(), gtsam.Values(), iterations)
 
     def _poses(self, values: gtsam.Values) -> dict[int, np.ndarray]:
-        return {n.id: values.atPose3(_key(n.id)).matrix() for n in self._nodes}
+        """This mission's submaps (not the prior maps')."""
+        return {n.id: values.atPose3(_key(n.id)).matrix() for n in self._mission}
 
     def optimized_poses(self) -> dict[int, np.ndarray]:
         """Submap id -> T_map_submap (4x4), current iSAM2 estimate."""
@@ -192,7 +236,7 @@ class PoseGraph(ClosureSelection):
 
     def batch_optimize(self, max_iterations: int = 100) -> dict[int, np.ndarray]:
         """Levenberg–Marquardt on the factors in force from the DR initial values (reference; iSAM2 untouched)."""
-        if not self._nodes:
+        if not self._mission:
             return {}
         initial = gtsam.Values()
         for n in self._nodes:
@@ -205,13 +249,13 @@ class PoseGraph(ClosureSelection):
 
     def corrections(self) -> tuple[np.ndarray, np.ndarray]:
         """(stamps_ns (N,), T_map_odom per submap (N, 4, 4)) from the current estimate."""
-        stamps = np.array([n.stamp_ns for n in self._nodes], dtype=np.int64)
-        C = np.array([self._estimate.atPose3(_key(n.id)).matrix() @ geo.inv(n.T_odom_submap) for n in self._nodes])
+        stamps = np.array([n.stamp_ns for n in self._mission], dtype=np.int64)
+        C = np.array([self._estimate.atPose3(_key(n.id)).matrix() @ geo.inv(n.T_odom_submap) for n in self._mission])
         return stamps, C.reshape(-1, 4, 4)
 
     def T_map_odom(self) -> np.ndarray:
         """Correction at the latest submap (identity before the first one)."""
-        if not self._nodes:
+        if not self._mission:
             return np.eye(4)
         n = self._nodes[-1]
         return self._estimate.atPose3(_key(n.id)).matrix() @ geo.inv(n.T_odom_submap)
@@ -222,7 +266,7 @@ class PoseGraph(ClosureSelection):
         poses = np.asarray(traj.poses, dtype=float)
         if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) != len(stamps):
             raise ValueError(f"trajectory: need (K, 4, 4) poses matching {len(stamps)} stamps, got {poses.shape}")
-        if not self._nodes:
+        if not self._mission:
             return Trajectory(stamps.copy(), poses.copy())
         s, C = self.corrections()
         C_t = _interp_corrections(s, C, stamps)
@@ -244,8 +288,11 @@ class PoseGraph(ClosureSelection):
             if k not in self._kept:
                 rejected[self._state(k)] += 1
         rejected.update(self._removed)
-        return {"submaps": len(self._nodes), "closures_accepted": len(self._kept),
-                "closures_rejected": dict(rejected), "update_failures": self._failures}
+        out = {"submaps": len(self._mission), "closures_accepted": len(self._kept),
+               "closures_rejected": dict(rejected), "update_failures": self._failures}
+        if self._first:
+            out["prior_submaps"] = self._first
+        return out
 
 
 def _interp_corrections(s: np.ndarray, C: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -14,17 +14,30 @@ def add_arguments(p) -> None:
     p.add_argument("--config", type=Path, help="PipelineConfig YAML (see launch_scripts/params/default.yaml)")
     p.add_argument("--weights", type=Path, help="network weights (.safetensors); default: the shipped weights")
     p.add_argument("--report", type=Path, help="write summary.json, the config and PNG figures here")
+    p.add_argument("--prior-map", type=Path, action="append", default=None, metavar="OUTPUT_BAG",
+                   help="an earlier mission's output bag to close loops onto (repeatable; its corrected submap "
+                        "poses are held fixed); adds to prior_map.bags of --config")
+    p.add_argument("--prior-map-offset-m", type=float, default=None, metavar="M",
+                   help="bound on the unknown horizontal offset between this mission's odom frame and the prior "
+                        "maps' frame (default prior_map.offset_m: 20 m, a surface GNSS fix)")
     p.add_argument("--storage", default="mcap", choices=("mcap", "sqlite3"), help="output bag storage")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an output bag / report this tool wrote (never anything else)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def load_pipeline_config(config_path, weights=None):
+def load_pipeline_config(config_path, weights=None, prior_maps=None, prior_map_offset_m=None):
     from dataclasses import replace
 
+    from ..config.base import validate
     from ..config.pipeline import load_pipeline_config as load
     cfg = load(config_path)
+    if prior_maps or prior_map_offset_m is not None:
+        pm = cfg.prior_map
+        pm = replace(pm, bags=tuple(pm.bags) + tuple(str(p) for p in prior_maps or ()),
+                     offset_m=pm.offset_m if prior_map_offset_m is None else float(prior_map_offset_m))
+        cfg = replace(cfg, prior_map=pm)
+        validate(cfg)
     if weights is not None:
         if not Path(weights).is_file():
             raise FileNotFoundError(f"weights file not found: {weights}")
@@ -54,10 +67,14 @@ def run(args) -> int:
     from ..pipeline import OfflinePipeline
     from ..reporting import print_summary, summary_dict, write_report
 
-    cfg = load_pipeline_config(args.config, args.weights)
+    cfg = load_pipeline_config(args.config, args.weights, args.prior_map, args.prior_map_offset_m)
     if not args.input_bag.exists():
         raise UserError(f"input bag not found: {args.input_bag}")
-    staged = stage_outputs(args, [args.input_bag, args.config, args.weights])
+    for b in cfg.prior_map.bags:
+        if not Path(b).exists():
+            raise UserError(f"prior map not found: {b}")
+    priors = [Path(b) for b in cfg.prior_map.bags]
+    staged = stage_outputs(args, [args.input_bag, args.config, args.weights, *priors])
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         try:

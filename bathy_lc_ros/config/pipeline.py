@@ -6,6 +6,7 @@ from .base import param
 from .detection import DetectionConfig
 from .drift import DriftConfig
 from .inputs import InputConfig
+from .prior_map import PriorMapConfig
 from .submaps import SubmapConfig
 from .topics import FramesConfig, TopicsConfig
 from .viz import VizConfig
@@ -34,6 +35,7 @@ class PipelineConfig:
     detection: DetectionConfig = param(factory=DetectionConfig)
     backend: BackendConfig = param(factory=BackendConfig)
     viz: VizConfig = param(factory=VizConfig)
+    prior_map: PriorMapConfig = param(factory=PriorMapConfig)
 
 
 def load_pipeline_config(path=None) -> PipelineConfig:

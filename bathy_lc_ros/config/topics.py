@@ -12,6 +12,8 @@ class TopicsConfig:
     tf_static: str = param("/tf_static", help="tf2_msgs/TFMessage with base_link -> sonar frame")
     submaps: str = param("/submaps", help="bathy_lc_msgs/Submap output")
     loop_closures: str = param("/loop_closures", help="bathy_lc_msgs/LoopClosure output")
+    submap_features: str = param("/submaps/features", help="bathy_lc_msgs/SubmapFeatures: the network's features "
+                                 "of each submap, cached in output bags (a prior map loads without the network)")
     path: str = param("/slam/path", help="nav_msgs/Path corrected trajectory of base_link in map")
     submap_poses: str = param("/slam/submap_poses", help="geometry_msgs/PoseArray optimised submap poses in map")
     diagnostics: str = param("/diagnostics", help="diagnostic_msgs/DiagnosticArray")

@@ -7,6 +7,7 @@ inv(T_odom_target) @ T_odom_source.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
@@ -21,6 +22,7 @@ from ..types import LoopClosure, Submap, SubmapFeatures
 from .candidates import CentreIndex
 from ..verification.surface import Surface, build_surface
 from .matching import check_features, match_features
+from .prior_map import PriorMapSearch
 from .verify import PairVerifier
 
 STAGES = ("embed", "candidates", "matching", "coarse", "gicp", "refine", "verification", "total")
@@ -38,6 +40,8 @@ class DetectorStats:
     candidates_accepted: int = 0  # with >= min_matches
     dr_fallback_registrations: int = 0  # candidates below min_matches registered from the DR prior alone
     closures: int = 0  # loop closures returned
+    prior_candidates_tested: int = 0  # prior-map candidates whose features were matched
+    prior_closures: int = 0  # of the closures, onto a prior map
     rejected: Counter = field(default_factory=Counter)  # reason (REJECT_REASONS) → count
     time_s: dict = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))  # totals
     last_time_s: dict = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))  # last add_submap
@@ -63,9 +67,10 @@ class LoopClosureDetector:
 
     def __init__(self, config: DetectionConfig, embed: Callable[[Submap], SubmapFeatures] | None,
                  drift: DriftConfig | None = None,
-                 pair_score: Callable[[Submap, Submap], tuple[float, bool]] | None = None):
+                 pair_score: Callable[[Submap, Submap], tuple[float, bool]] | None = None, prior_map=None):
         """``embed``: the network (unused with ``matching.mode`` none: may be None). ``pair_score(source,
-        target) -> (score, accepted)``: with mode none, gates each candidate (highest score registered first)."""
+        target) -> (score, accepted)``: with mode none, gates each candidate (highest score registered first).
+        ``prior_map``: PriorMapConfig for :meth:`add_prior_map` (the offset bound, the anchoring rule)."""
         from ..verification.drift import DriftModel, DriftTrack
 
         self.config = config
@@ -82,6 +87,7 @@ class LoopClosureDetector:
         self._index = CentreIndex(config.candidates.grid_cell_m)
         self._recent: deque[int] = deque(maxlen=max(config.candidates.exclude_last_k, 1))
         self._min_travelled = float("inf")
+        self.prior = PriorMapSearch(self.track, prior_map, self._verifier.gate)
 
     def __len__(self) -> int:
         return len(self._submaps)
@@ -129,10 +135,22 @@ class LoopClosureDetector:
             self._surfaces.pop(next(iter(self._surfaces)))
         return surf
 
+    def add_prior_map(self, pm) -> None:
+        """An earlier mission's submaps (:class:`~bathy_lc_ros.ingest.prior_map.PriorMap`) to close loops onto,
+        before the first submap of this one; with learned matching each needs its features (cached or embedded
+        here once)."""
+        if self._submaps:
+            raise ValueError("prior maps are added before the first submap")
+        if self.config.matching.mode == "learned":
+            for t in pm.submaps:
+                self._features(t)
+        self.prior.add_map(pm)
+
     def _register(self, s: Submap, t: Submap, m, n_matches: int, out: list[LoopClosure],
-                  score: float = float("nan")) -> None:
+                  score: float = float("nan"), C_dr: np.ndarray | None = None) -> None:
         t0 = time.perf_counter()
-        C_dr = self.track.relative_covariance(t.id, s.id)
+        if C_dr is None:
+            C_dr = self.track.relative_covariance(t.id, s.id)
         surface = self._surface(t)
         self.stats._add("verification", time.perf_counter() - t0)
         before = dict(self._verifier.time_s)
@@ -217,6 +235,8 @@ class LoopClosureDetector:
                 continue
             st.dr_fallback_registrations += 1
             self._register(submap, self._submaps[tid], None, n, closures)
+        if self.prior.maps:
+            closures += self._prior_closures(submap, fs)
 
         self._submaps[submap.id] = submap
         self._index.add(submap.id, submap.T_odom_submap[:2, 3])
@@ -225,6 +245,45 @@ class LoopClosureDetector:
         st.submaps_added += 1
         st._add("total", time.perf_counter() - t_start)
         return closures
+
+
+    def _prior_closures(self, s: Submap, fs) -> list[LoopClosure]:
+        """Closures of ``s`` onto the prior maps: ``s`` placed in their frame by the relocalisation estimate
+        (before it: DR, uncertain by the offset bound), candidates within its uncertainty, the same matching and
+        verification as within the mission."""
+        st, mc = self.stats, self.config.matching
+        T_map_s, C = self.prior.predict(s)
+        s_map = dataclasses.replace(s, T_odom_submap=T_map_s)  # shares points and features
+        t0 = time.perf_counter()
+        cand = self.prior.candidates(T_map_s, C, self.config.candidates)
+        scored = []
+        for tid in cand:
+            t = self.prior.submaps[tid]
+            st.prior_candidates_tested += 1
+            if fs is None:
+                scored.append((0, tid, None))
+                continue
+            m = match_features(fs, t.features, T_map_s, t.T_odom_submap, mc.weight_quantile, mc.descriptor_threshold,
+                               mc.depth_gate_m, mc.cross_check)
+            if m.num_matches >= mc.min_matches:
+                scored.append((m.num_matches, tid, m))
+            else:
+                self._reject(tid, m.num_matches, "too_few_matches")
+        xy = T_map_s[:2, 3]
+        scored.sort(key=lambda a: (-a[0], float(np.hypot(*(self.prior.submaps[a[1]].T_odom_submap[:2, 3] - xy))),
+                                   a[1]))
+        st._add("matching", time.perf_counter() - t0)
+        out: list[LoopClosure] = []
+        limit = mc.max_closures_per_source if mc.keep_multiple else 1
+        for k, (n, tid, m) in enumerate(scored):
+            if len(out) >= limit or k >= mc.max_registrations:
+                self._reject(tid, n, "not_best")
+                continue
+            self._register(s_map, self.prior.submaps[tid], m, n, out, C_dr=C)
+        out = [dataclasses.replace(lc, target_map=self.prior.name_of(lc.target_id)) for lc in out]
+        st.prior_closures += len(out)
+        self.prior.closures_found(s, out)
+        return out
 
 
 def _check_submap(s: Submap) -> None:

@@ -10,9 +10,9 @@ from typing import Any
 import numpy as np
 
 from .. import geometry as geo
-from ..types import LoopClosure, Submap, Trajectory
-from .pointcloud2 import PackedCloud, pack_xyz, read_xyz
-from .typestore import LOOP_CLOSURE, SUBMAP, typestore
+from ..types import LoopClosure, Submap, SubmapFeatures, Trajectory
+from .pointcloud2 import FLOAT32, FieldSpec, PackedCloud, PointCloud2Error, pack_xyz, read_xyz
+from .typestore import LOOP_CLOSURE, SUBMAP, SUBMAP_FEATURES, typestore
 
 
 def _t(name: str):
@@ -107,7 +107,7 @@ def loop_closure_msg(lc: LoopClosure, frame_id: str = "odom"):
         source_stamp=time_msg(lc.source_stamp_ns), target_stamp=time_msg(lc.target_stamp_ns),
         relative_pose=_t("geometry_msgs/msg/PoseWithCovariance")(pose=pose_msg(lc.T_target_source), covariance=cov),
         num_matches=int(lc.num_matches), consistency_rms_before=float(lc.consistency_rms_before),
-        consistency_rms_after=float(lc.consistency_rms_after))
+        consistency_rms_after=float(lc.consistency_rms_after), target_map=str(lc.target_map))
 
 
 def loop_closure_from_msg(msg: Any) -> LoopClosure:
@@ -116,7 +116,40 @@ def loop_closure_from_msg(msg: Any) -> LoopClosure:
         target_stamp_ns=stamp_ns(msg.target_stamp), T_target_source=T_from_pose_msg(msg.relative_pose.pose),
         covariance=np.asarray(msg.relative_pose.covariance, dtype=float).reshape(6, 6),
         num_matches=int(msg.num_matches), consistency_rms_before=float(msg.consistency_rms_before),
-        consistency_rms_after=float(msg.consistency_rms_after))
+        consistency_rms_after=float(msg.consistency_rms_after),
+        target_map=str(getattr(msg, "target_map", "")))  # absent in bags written before bathy_lc_msgs 0.2.0
+
+
+def submap_features_msg(submap_id: int, stamp: int, f: SubmapFeatures, weights_sha256: str, frame_id: str = "odom"):
+    """Keypoints (K, 3), weights (K,), descriptors (K, W) as one float32 cloud: x y z weight descriptor[W]."""
+    K, W = f.descriptors.shape
+    rows = np.hstack([np.asarray(f.keypoints, np.float32).reshape(K, 3), np.asarray(f.weights, np.float32).reshape(K, 1),
+                      np.asarray(f.descriptors, np.float32)]).astype("<f4")
+    fields = [FieldSpec(n, 4 * i, FLOAT32, 1) for i, n in enumerate(("x", "y", "z", "weight"))]
+    fields.append(FieldSpec("descriptor", 16, FLOAT32, W))
+    packed = PackedCloud(fields, 4 * (4 + W), K, rows.view(np.uint8).reshape(-1).copy())
+    return _t(SUBMAP_FEATURES)(header=header(stamp, frame_id), submap_id=int(submap_id),
+                               weights_sha256=str(weights_sha256),
+                               keypoints=pointcloud2(stamp, f"submap_{submap_id}", packed))
+
+
+def submap_features_from_msg(msg: Any, context: str = "SubmapFeatures") -> tuple[int, str, SubmapFeatures]:
+    """→ (submap_id, weights_sha256, features); PointCloud2Error naming the problem for a layout other than ours."""
+    c = msg.keypoints
+    by_name = {f.name: f for f in c.fields}
+    d = by_name.get("descriptor")
+    want = [("x", 0), ("y", 4), ("z", 8), ("weight", 12)]
+    if (d is None or any(n not in by_name or by_name[n].offset != o or by_name[n].datatype != FLOAT32 for n, o in want)
+            or d.offset != 16 or d.datatype != FLOAT32 or c.point_step != 4 * (4 + d.count) or c.is_bigendian):
+        raise PointCloud2Error(f"{context}: expected float32 fields x y z weight descriptor[W], got "
+                               f"{[(f.name, f.offset, f.datatype, f.count) for f in c.fields]}")
+    n = int(c.width) * int(c.height)
+    data = np.asarray(c.data, dtype=np.uint8)
+    if data.size != n * c.point_step:
+        raise PointCloud2Error(f"{context}: {data.size} data bytes for {n} points of {c.point_step} bytes")
+    rows = data.view("<f4").reshape(n, 4 + d.count).astype(np.float32)
+    f = SubmapFeatures(rows[:, :3].copy(), rows[:, 3].copy(), rows[:, 4:].copy())
+    return int(msg.submap_id), str(msg.weights_sha256), f
 
 
 def path_msg(stamp: int, traj: Trajectory, frame_id: str = "map"):

@@ -10,6 +10,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 MSG_PACKAGE = "bathy_lc_msgs"
 SUBMAP = f"{MSG_PACKAGE}/msg/Submap"
 LOOP_CLOSURE = f"{MSG_PACKAGE}/msg/LoopClosure"
+SUBMAP_FEATURES = f"{MSG_PACKAGE}/msg/SubmapFeatures"
 
 
 def msg_dir() -> Path:

@@ -107,7 +107,10 @@ def declare_parameters(node) -> NodeParams:
                                    read_only=True, dynamic_typing=True)
         node.declare_parameter(name, default, desc)
         prefix = "ros." if name.startswith("ros.") else ""
-        values[prefix][name[len(prefix):]] = _from_ros(node.get_parameter(name).value)
+        value = _from_ros(node.get_parameter(name).value)
+        if value is None and isinstance(default, (list, tuple)) and not default:
+            value = []  # an empty list default is declared untyped: not set = empty
+        values[prefix][name[len(prefix):]] = value
     pipeline = from_dict(PipelineConfig, unflatten(values[""]))
     ros = from_dict(RosConfig, unflatten(values["ros."]), prefix="ros")
     return NodeParams(pipeline, ros)

@@ -51,11 +51,16 @@ class DriftTrack:
     def __contains__(self, pose_id: int) -> bool:
         return pose_id in self._S
 
-    def add(self, pose_id: int, T_odom: np.ndarray, travelled_m: float | None = None) -> None:
-        """Append the next pose; the segment length is the travel since the previous pose (or their distance)."""
+    def add(self, pose_id: int, T_odom: np.ndarray, travelled_m: float | None = None,
+            segment_cov_odom: np.ndarray | None = None) -> None:
+        """Append the next pose; the segment length is the travel since the previous pose (or their distance).
+        ``segment_cov_odom``: the segment's (6, 6) odom-frame covariance instead of the drift model's (a prior
+        map's fixed poses, the unknown offset between two missions' frames)."""
         T_odom = np.asarray(T_odom, dtype=float)
         if self._last is None:
             S = np.zeros((6, 6))
+        elif segment_cov_odom is not None:
+            S = self._S[self._last[0]] + np.asarray(segment_cov_odom, dtype=float)
         else:
             pid, T_prev, trav_prev = self._last
             if travelled_m is not None and trav_prev is not None:

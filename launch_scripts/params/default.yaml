@@ -9,6 +9,7 @@
       tf_static: /tf_static
       submaps: /submaps
       loop_closures: /loop_closures
+      submap_features: /submaps/features
       path: /slam/path
       submap_poses: /slam/submap_poses
       diagnostics: /diagnostics
@@ -153,3 +154,11 @@
       cloud_period_s: 5.0
       line_width_m: 1.0
       labels: true
+    prior_map:
+      bags: []
+      offset_m: 20.0
+      yaw_sigma_deg: 1.0
+      depth_sigma_m: 1.0
+      pose_sigma_m: 0.05
+      pose_sigma_deg: 0.05
+      anchor_closures: 2

@@ -12,3 +12,7 @@ geometry_msgs/PoseWithCovariance relative_pose  # T_target_source after fine reg
 uint32 num_matches
 float32 consistency_rms_before         # metres, with DR poses
 float32 consistency_rms_after          # metres, after registration
+string target_map                      # "" (bags before 0.2.0: absent): the target is a submap of this mission;
+                                       # otherwise the prior map (`--prior-map` output bag, by name) that
+                                       # target_id / target_stamp belong to: the target's frame is its
+                                       # corrected pose in that map
