@@ -19,6 +19,11 @@ class PriorMapConfig:
                                  "and tide")
     pose_sigma_m: float = param(0.05, min=1e-6, help="prior-map submap poses are held by priors this tight (m)")
     pose_sigma_deg: float = param(0.05, min=1e-6, help="... and this tight in rotation (deg)")
+    max_sigma_m: float = param(0.7, min=0.0, help="a closure onto a prior map must be known this well (1-sigma, m) in "
+                               "every horizontal direction (within the mission: verification.max_horizontal_sigma_m). "
+                               "The prior map is held fixed, so a closure's error goes straight into this mission's "
+                               "map; 0.7 m puts 3 sigma within the 2 m a closure may be off, and a prior map offers "
+                               "many candidates, so the weakly constrained ones are not needed")
     anchor_closures: int = param(2, min=1, help="the detector trusts its relocalisation onto the prior map (and "
                                  "shrinks the search from the offset bound to the estimate's uncertainty) once "
                                  "this many closures onto it from different submaps agree")

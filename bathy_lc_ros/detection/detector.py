@@ -147,7 +147,8 @@ class LoopClosureDetector:
         self.prior.add_map(pm)
 
     def _register(self, s: Submap, t: Submap, m, n_matches: int, out: list[LoopClosure],
-                  score: float = float("nan"), C_dr: np.ndarray | None = None) -> None:
+                  score: float = float("nan"), C_dr: np.ndarray | None = None,
+                  max_sigma_m: float = float("inf")) -> None:
         t0 = time.perf_counter()
         if C_dr is None:
             C_dr = self.track.relative_covariance(t.id, s.id)
@@ -160,6 +161,8 @@ class LoopClosureDetector:
         self.last_verdicts.append(v)
         if v.closure is None:
             return self._reject(t.id, n_matches, v.status, v.rms_before, v.rms_after, score)
+        if np.sqrt(max(np.linalg.eigvalsh(v.closure.covariance[:2, :2]).max(), 0.0)) > max_sigma_m:
+            return self._reject(t.id, n_matches, "degenerate", v.rms_before, v.rms_after, score)
         out.append(v.closure)
         self.stats.closures += 1
         self.last_outcomes.append(CandidateOutcome(t.id, n_matches, "closure", v.closure.consistency_rms_before,
@@ -256,7 +259,7 @@ class LoopClosureDetector:
         s_map = dataclasses.replace(s, T_odom_submap=T_map_s)  # shares points and features
         t0 = time.perf_counter()
         cand = self.prior.candidates(T_map_s, C, self.config.candidates)
-        scored = []
+        scored, few = [], []
         for tid in cand:
             t = self.prior.submaps[tid]
             st.prior_candidates_tested += 1
@@ -265,13 +268,11 @@ class LoopClosureDetector:
                 continue
             m = match_features(fs, t.features, T_map_s, t.T_odom_submap, mc.weight_quantile, mc.descriptor_threshold,
                                mc.depth_gate_m, mc.cross_check)
-            if m.num_matches >= mc.min_matches:
-                scored.append((m.num_matches, tid, m))
-            else:
-                self._reject(tid, m.num_matches, "too_few_matches")
+            (scored if m.num_matches >= mc.min_matches else few).append((m.num_matches, tid, m))
         xy = T_map_s[:2, 3]
-        scored.sort(key=lambda a: (-a[0], float(np.hypot(*(self.prior.submaps[a[1]].T_odom_submap[:2, 3] - xy))),
-                                   a[1]))
+        dist = lambda tid: float(np.hypot(*(self.prior.submaps[tid].T_odom_submap[:2, 3] - xy)))  # noqa: E731
+        scored.sort(key=lambda a: (-a[0], dist(a[1]), a[1]))
+        few.sort(key=lambda a: (dist(a[1]), a[1]))
         st._add("matching", time.perf_counter() - t0)
         out: list[LoopClosure] = []
         limit = mc.max_closures_per_source if mc.keep_multiple else 1
@@ -279,7 +280,15 @@ class LoopClosureDetector:
             if len(out) >= limit or k >= mc.max_registrations:
                 self._reject(tid, n, "not_best")
                 continue
-            self._register(s_map, self.prior.submaps[tid], m, n, out, C_dr=C)
+            self._register(s_map, self.prior.submaps[tid], m, n, out, C_dr=C, max_sigma_m=self.prior.config.max_sigma_m)
+        fallback = mc.dr_fallback_registrations if not out else 0
+        for i, (n, tid, _m) in enumerate(few):  # GICP from the predicted pose: what the descriptors missed
+            if i >= fallback or out:
+                self._reject(tid, n, "too_few_matches")
+                continue
+            st.dr_fallback_registrations += 1
+            self._register(s_map, self.prior.submaps[tid], None, n, out, C_dr=C,
+                           max_sigma_m=self.prior.config.max_sigma_m)
         out = [dataclasses.replace(lc, target_map=self.prior.name_of(lc.target_id)) for lc in out]
         st.prior_closures += len(out)
         self.prior.closures_found(s, out)

@@ -33,7 +33,11 @@ class BackendCore:
     """
 
     def __init__(self, cfg: PipelineConfig, ros: RosConfig, counters, clock=time.monotonic):
+        from ..ingest.prior_map import load_prior_maps
+
         self.cfg, self.ros, self.counters = cfg, ros, counters
+        self.prior_maps = load_prior_maps(cfg.prior_map.bags, cfg.topics)  # poses only; held fixed in every session
+        self._prior_ids = {t.id for pm in self.prior_maps for t in pm.submaps}
         self.travel = TravelResolver(ros, clock)
         self.sequencer = SubmapSequencer(ros.reorder_window, ros.reorder_timeout_s, clock)
         self._inbox: deque[tuple[str, Any]] = deque()
@@ -75,6 +79,8 @@ class BackendCore:
         from ..backend.self_check import SelfCheckedGraph
 
         self.graph = PoseGraph(self.cfg.backend, self.cfg.drift)
+        for pm in self.prior_maps:
+            self.graph.add_prior_map(pm.submaps, self.cfg.prior_map)
         old = getattr(self, "self_check", None)
         self.self_check = SelfCheckedGraph(self.cfg.backend, self.cfg.submaps.radius_m)
         if old is not None and why == "restart":  # the grids of submaps still to come stay useful
@@ -111,7 +117,12 @@ class BackendCore:
             self.dr_tail = (stamp, T)
 
     def add_loop_closure(self, msg: Any) -> None:
-        lc = check_loop_closure(msg, self.cfg.frames.odom)
+        from ..ingest.prior_map import from_message_ids
+
+        try:
+            lc = from_message_ids(check_loop_closure(msg, self.cfg.frames.odom), self.prior_maps)
+        except ValueError as exc:
+            raise BadMessage("unknown_prior_map", str(exc)) from None
         if len(self.pending) >= self.ros.closure_wait:
             old = self.pending.popleft()
             self.counters.bad("loop_closures", "queue_overflow", f"closure {old.source_id}->{old.target_id} dropped: "
@@ -166,8 +177,9 @@ class BackendCore:
         newest = self.order[-1] if self.order else -1
         while self.pending:
             lc = self.pending.popleft()
-            known = lc.source_id in self.submaps and lc.target_id in self.submaps
-            if not known and max(lc.source_id, lc.target_id) > newest:
+            prior = lc.target_id in self._prior_ids
+            known = lc.source_id in self.submaps and (prior or lc.target_id in self.submaps)
+            if not known and max(lc.source_id, -1 if prior else lc.target_id) > newest:
                 keep.append(lc)  # wait for the submap
                 continue
             if self.graph.add_loop_closure(lc):

@@ -21,6 +21,7 @@ import threading
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 
+from ..ingest.prior_map import to_message_ids
 from ..io import messages as M
 from ..io.typestore import serialize
 from .detector_core import DetectorCore
@@ -100,9 +101,11 @@ class DetectorNode(Node):
             self.counters.set_info("last_submap", f"{sm.id} ({st.get('total', 0.0):.2f} s, embed "
                                                   f"{st.get('embed', 0.0):.2f} s)")
             for lc in closures:
+                lc = to_message_ids(lc, self.core.prior_maps)  # onto a prior map: its own id + target_map
                 self.pub.publish(serialize(M.loop_closure_msg(lc, self.cfg.frames.odom), LOOP_CLOSURE))
                 self.counters.inc("published.loop_closures")
-                self.get_logger().info(f"loop closure {lc.source_id} -> {lc.target_id}: {lc.num_matches} matches, "
+                onto = f" ({lc.target_map})" if lc.target_map else ""
+                self.get_logger().info(f"loop closure {lc.source_id} -> {lc.target_id}{onto}: {lc.num_matches} matches, "
                                        f"consistency {lc.consistency_rms_before:.2f} -> "
                                        f"{lc.consistency_rms_after:.2f} m")
 

@@ -19,11 +19,14 @@ class DetectorCore:
     """
 
     def __init__(self, cfg: PipelineConfig, ros: RosConfig, embed, counters, clock=time.monotonic):
-        from ..detection.detector import REJECT_REASONS, LoopClosureDetector
+        from ..detection.detector import REJECT_REASONS
+        from ..ingest.prior_map import load_prior_maps, weights_sha256
 
         self.cfg, self.ros, self.embed, self.counters = cfg, ros, embed, counters
-        self._make = lambda: LoopClosureDetector(cfg.detection, embed, cfg.drift)
-        self.detector = self._make()
+        learned = cfg.detection.matching.mode == "learned"
+        self.prior_maps = load_prior_maps(cfg.prior_map.bags, cfg.topics,
+                                          weights_sha256(cfg.embedding.weights) if learned else None)
+        self.detector = self._make()  # embeds the prior submaps the bags did not cache features for (once)
         for reason in REJECT_REASONS:  # candidates rejected, by reason, on /diagnostics (this session)
             counters.gauge(f"rejected.{reason}", lambda r=reason: self.detector.stats.rejected.get(r, 0))
         self.sequencer = SubmapSequencer(ros.reorder_window, ros.reorder_timeout_s, clock)
@@ -33,6 +36,14 @@ class DetectorCore:
         self._last_stamp: int | None = None
         self._renew = False
         self.flushing = False  # shutting down: no waiting for missing ids or for DR
+
+    def _make(self):
+        from ..detection.detector import LoopClosureDetector
+
+        det = LoopClosureDetector(self.cfg.detection, self.embed, self.cfg.drift, prior_map=self.cfg.prior_map)
+        for pm in self.prior_maps:
+            det.add_prior_map(pm)
+        return det
 
     def add_submap(self, msg: Any) -> None:
         sm, travelled = check_submap(msg, self.cfg.frames.odom)

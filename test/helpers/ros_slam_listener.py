@@ -50,7 +50,8 @@ def main():
         "topic": "loop_closures", "source_id": m.source_id, "target_id": m.target_id,
         "source_stamp": stamp(m.source_stamp), "target_stamp": stamp(m.target_stamp),
         "pose": pose(m.relative_pose.pose), "cov": list(m.relative_pose.covariance), "num_matches": m.num_matches,
-        "rms": [m.consistency_rms_before, m.consistency_rms_after], "frame": m.header.frame_id}), qos(100, True))
+        "rms": [m.consistency_rms_before, m.consistency_rms_after], "frame": m.header.frame_id,
+        "target_map": m.target_map}), qos(100, True))
     node.create_subscription(Path, "/slam/path", lambda m: emit({
         "topic": "path", "frame": m.header.frame_id, "n": len(m.poses),
         "stamps": [stamp(p.header.stamp) for p in m.poses], "frames": sorted({p.header.frame_id for p in m.poses})}),
