@@ -161,4 +161,5 @@
       depth_sigma_m: 1.0
       pose_sigma_m: 0.05
       pose_sigma_deg: 0.05
+      max_sigma_m: 0.7
       anchor_closures: 2
