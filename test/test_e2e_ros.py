@@ -1,7 +1,9 @@
-"""End to end over ROS 2: `bathy-lc replay` of the simulated `tiny` mission into the three installed nodes
+"""End to end over ROS 2: `bathy-lc replay` of a simulated `tiny` mission into the three installed nodes
 (separate processes, exactly what `ros2 run` starts, with --params-file), and an independent rclpy process
 standing in for a SLAM stack; its submaps and loop closures must equal those of `bathy-lc process` on the
-same bag, and /slam/path must hold at least one pose per submap.
+same bag, and /slam/path must hold at least one pose per submap. The mission is a repeat survey (seed 1, lines
+40 m aside) of `tiny` seed 0, whose `process` output is the prior map of both sides (`prior_map.bags`): the
+closures onto it (with their `target_map`) must be the same too.
 
 The network is a seeded random-init one with a smaller input (2048 points), written by the test and given to
 both sides (`--weights` / `embedding.weights`): ~4x cheaper to embed than the shipped default weights, and
@@ -37,6 +39,9 @@ LIGHT = """/**:
     embedding:
       num_threads: 1
 """
+PRIOR = """    prior_map:
+      bags: ["{bag}"]
+"""
 NODE_ONLY = """/**:
   ros__parameters:
     ros:
@@ -51,15 +56,33 @@ def cli(*args, timeout=600, env=None):
                           timeout=timeout, env=env)
 
 
-@pytest.fixture(scope="session")
-def tiny_mission(tmp_path_factory):
+def simulate(out, *args):
     if not SIMULATE.exists():
         pytest.skip("bathy_lc_ros/commands/simulate.py does not exist yet (the simulator is being finished): "
                     "no tiny mission bag to replay")
-    out = tmp_path_factory.mktemp("e2e_tiny") / "mission"
-    r = cli("simulate", "--preset", "tiny", "--seed", "0", "--output", out, "--no-progress", "--no-figure")
+    r = cli("simulate", "--preset", "tiny", "--output", out, "--no-progress", "--no-figure", *args)
     assert r.returncode == 0, r.stderr[-3000:]
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_mission(tmp_path_factory):
+    """The replayed mission: a repeat survey of `tiny` seed 0 (the prior map's mission)."""
+    return simulate(tmp_path_factory.mktemp("e2e_tiny") / "mission", "--seed", "1", "--repeat-of", "0",
+                    "--line-offset", "40")
+
+
+@pytest.fixture(scope="session")
+def prior_map(tmp_path_factory, weights):
+    """`bathy-lc process` of `tiny` seed 0 with the test's configuration and network: the prior map."""
+    d = tmp_path_factory.mktemp("e2e_prior")
+    simulate(d / "mission", "--seed", "0")
+    (d / "light.yaml").write_text(LIGHT)
+    extra = ["--weights", str(weights)] if weights else []
+    r = cli("process", d / "mission", "--output", d / "processed", "--config", d / "light.yaml", "--no-progress",
+            *extra)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return d / "processed"
 
 
 @pytest.fixture(scope="session")
@@ -108,11 +131,11 @@ def T_of(pose):
 
 
 @pytest.mark.timeout(900)
-def test_nodes_reproduce_process_over_ros(tiny_mission, weights, tmp_path):
+def test_nodes_reproduce_process_over_ros(tiny_mission, prior_map, weights, tmp_path):
     import hashlib
 
     light = tmp_path / "light.yaml"
-    light.write_text(LIGHT)
+    light.write_text(LIGHT + PRIOR.format(bag=prior_map))
     node_only = tmp_path / "node_only.yaml"
     node_only.write_text(NODE_ONLY)
     env = ros_env(DOMAIN)
@@ -183,10 +206,13 @@ def test_nodes_reproduce_process_over_ros(tiny_mission, weights, tmp_path):
         assert d["sha"] == hashlib.sha1(bytes(msg.cloud.data)).hexdigest(), f"submap {i} cloud differs"
 
     # the same closures: ids, and transforms within 1 cm / 0.01 deg
-    ros = {(d["source_id"], d["target_id"]): d for d in listener.of("loop_closures")}
-    assert sorted(ros) == sorted((lc.source_id, lc.target_id) for lc in off_closures)
+    ros = {(d["source_id"], d["target_id"], d["target_map"]): d for d in listener.of("loop_closures")}
+    assert sorted(ros) == sorted((lc.source_id, lc.target_id, lc.target_map) for lc in off_closures)
+    onto_prior = [lc for lc in off_closures if lc.target_map]
+    assert onto_prior and {lc.target_map for lc in onto_prior} == {prior_map.name}, "no closure onto the prior map"
+    assert len(onto_prior) < len(off_closures), "no closure within the mission"
     for lc in off_closures:
-        d = ros[(lc.source_id, lc.target_id)]
+        d = ros[(lc.source_id, lc.target_id, lc.target_map)]
         dt, dr = geo.pose_error(T_of(d["pose"]), lc.T_target_source)
         assert dt <= 0.01 and dr <= 0.01, (lc.source_id, lc.target_id, dt, dr)
         assert d["num_matches"] == lc.num_matches and d["frame"] == "odom"
@@ -199,4 +225,5 @@ def test_nodes_reproduce_process_over_ros(tiny_mission, weights, tmp_path):
     assert listener.of("submap_poses")[-1]["n"] == n
     tf = listener.of("tf")
     assert tf and tf[-1]["parent"] == "map" and tf[-1]["child"] == "odom"
-    print(f"closures over ROS: {len(ros)} (offline {len(off_closures)}); path poses {path['n']}")
+    print(f"closures over ROS: {len(ros)} (offline {len(off_closures)}, {len(onto_prior)} onto the prior map); "
+          f"path poses {path['n']}")
