@@ -218,6 +218,12 @@ def test_nodes_reproduce_process_over_ros(tiny_mission, prior_map, weights, tmp_
         assert d["num_matches"] == lc.num_matches and d["frame"] == "odom"
         assert (d["source_stamp"], d["target_stamp"]) == (lc.source_stamp_ns, lc.target_stamp_ns)
 
+    # the closures onto the prior map against both missions' ground truth (the repeat's lines 40 m aside, DR within
+    # the default 20 m offset bound): none wrong, at least half the overlapping submaps closed, ATE <= 0.6 x DR's
+    judged = judge_prior_closures(tiny_mission, prior_map, tmp_path / "processed", off_submaps, onto_prior)
+    print(f"onto the prior map: {judged}")
+    assert judged["wrong"] == 0 and judged["recall"] >= 0.5 and judged["ate_corrected_m"] <= 0.6 * judged["ate_dr_m"]
+
     # /slam/path: in map, at least one pose per submap centre; map -> odom on /tf
     path = listener.of("path")[-1]
     assert path["frame"] == "map" and path["frames"] == ["map"]
@@ -227,3 +233,43 @@ def test_nodes_reproduce_process_over_ros(tiny_mission, prior_map, weights, tmp_
     assert tf and tf[-1]["parent"] == "map" and tf[-1]["child"] == "odom"
     print(f"closures over ROS: {len(ros)} (offline {len(off_closures)}, {len(onto_prior)} onto the prior map); "
           f"path poses {path['n']}")
+
+
+def judge_prior_closures(mission, prior_map, out, submaps, onto_prior) -> dict:
+    """Recall / wrong closures onto the prior map and ATE (no alignment) from the offline output bag."""
+    from bathy_lc_ros.config.evaluation import EvaluationConfig
+    from bathy_lc_ros.evaluation.ground_truth import GroundTruth, overlap_fraction, place
+    from bathy_lc_ros.evaluation.metrics import ate, relative_pose_error
+    from bathy_lc_ros.ingest.prior_map import load_prior_maps
+
+    cfg = EvaluationConfig()
+    gt, gt_prior = GroundTruth.from_bag(mission), GroundTruth.from_bag(prior_map.parent / "mission")
+    (pm,) = load_prior_maps([prior_map])
+    own = {pm.own_ids[t.id]: t for t in pm.submaps}
+    prior_world = [place(t, gt_prior.pose(t.stamp_ns)) for t in pm.submaps]
+    positives = set()
+    for i, msg in submaps.items():
+        sm = M.submap_from_msg(msg)
+        Ps = place(sm, gt.pose(sm.stamp_ns))
+        if any(overlap_fraction(Ps, Pt, cfg.overlap.distance_m) >= cfg.overlap.positive_min_fraction
+               for Pt in prior_world if np.hypot(*(Pt.mean(0)[:2] - Ps.mean(0)[:2])) < 200):
+            positives.add(i)
+    correct, wrong = set(), 0
+    for lc in onto_prior:
+        T_true = geo.inv(gt_prior.pose(own[lc.target_id].stamp_ns)) @ gt.pose(lc.source_stamp_ns)
+        e_m, e_deg = relative_pose_error(lc.T_target_source, T_true)
+        if e_m <= cfg.online.tolerance_m and e_deg <= cfg.online.tolerance_deg:
+            correct.add(lc.source_id)
+        else:
+            wrong += 1
+    with BagReader(out) as rd:
+        path = M.trajectory_from_path(next(m.msg for m in rd.messages(["/slam/path"])))
+    with BagReader(mission) as rd:
+        dr = [(M.stamp_ns(m.msg.header.stamp), M.T_from_pose_msg(m.msg.pose.pose)) for m in rd.messages(["/dr/odom"])]
+    dr_stamps = np.array([s for s, _ in dr])
+    k = np.searchsorted(dr_stamps, path.stamps_ns).clip(0, len(dr) - 1)
+    keep = dr_stamps[k] == path.stamps_ns  # the path's DR-sampled poses
+    G = gt.at(path.stamps_ns[keep])
+    return {"positives": len(positives), "recall": len(correct & positives) / max(len(positives), 1),
+            "wrong": wrong, "ate_dr_m": ate(np.array([dr[i][1] for i in k[keep]]), G, anchor="none").rms_m,
+            "ate_corrected_m": ate(path.poses[keep], G, anchor="none").rms_m}

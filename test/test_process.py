@@ -104,3 +104,41 @@ def test_cli_pins_blas_threads_unless_the_user_chose(monkeypatch):
     pin_blas_threads()
     assert os.environ["OPENBLAS_NUM_THREADS"] == "1" and os.environ["MKL_NUM_THREADS"] == "1"
     assert os.environ["OMP_NUM_THREADS"] == "2"
+
+
+@pytest.mark.timeout(600)
+def test_repeat_survey_relocalises_onto_the_prior_map_150_m_off(tiny_bag, processed, tmp_path):
+    """A repeat survey of `tiny` seed 0 (seed 1, lines 40 m aside) whose DR starts 150 m from the truth, processed
+    with seed 0's output bag as its prior map and `--prior-map-offset-m 200`: it must find the offset itself
+    (GICP from 150 m off does not converge) and then close onto the prior map, every such closure within 2 m / 2 deg
+    of the truth (both missions' /gt/odom), recall >= 0.3 of the submaps that overlap the prior map, and the
+    corrected ATE (no alignment: both truths share the world frame) <= 0.3 x DR's."""
+    from bathy_lc_ros.config.evaluation import EvaluationConfig
+    from bathy_lc_ros.config.pipeline import PipelineConfig
+    from bathy_lc_ros.config.prior_map import PriorMapConfig
+    from bathy_lc_ros.evaluation.ground_truth import GroundTruth
+    from bathy_lc_ros.evaluation.prior_map import evaluate_prior_map
+    from bathy_lc_ros.pipeline import OfflinePipeline
+
+    bag = tmp_path / "repeat"
+    r = cli("simulate", "--preset", "tiny", "--seed", "1", "--repeat-of", "0", "--line-offset", "40",
+            "--start-error-m", "150", "--output", bag, "--no-progress", "--no-figure")
+    assert r.returncode == 0, r.stderr
+    cfg = PipelineConfig(prior_map=PriorMapConfig(bags=(str(processed / "out"),), offset_m=200.0))
+    if WEIGHTS:
+        from dataclasses import replace
+        cfg = replace(cfg, embedding=replace(cfg.embedding, weights=WEIGHTS))
+    res = OfflinePipeline(cfg).run(bag, tmp_path / "out", progress=False)
+    assert res.prior_maps[0].features_cached == len(res.prior_maps[0].submaps)  # no network for the prior map
+    o = evaluate_prior_map(res, GroundTruth.from_bag(bag), [GroundTruth.from_bag(tiny_bag)],
+                           EvaluationConfig(pipeline=cfg))
+    print(f"\nrepeat 150 m off: {o['correct']}/{o['closures']} closures onto the prior map correct, recall "
+          f"{o['recall']:.2f} of {o['positive_sources']}, ATE {o['ate_dr_m']:.1f} -> {o['ate_corrected_m']:.1f} m")
+    assert o["ate_dr_m"] > 100  # the start error is real
+    assert o["wrong"] == 0, [c for c in o["closure_list"] if not c["correct"]]
+    assert o["positive_sources"] > 30 and o["recall"] >= 0.3
+    assert o["ate_corrected_m"] <= 0.3 * o["ate_dr_m"]
+    _s, closures, _p = read_outputs(tmp_path / "out")  # on the wire: the prior's own ids and the map's name
+    onto = [lc for lc in closures if lc.target_map]
+    assert len(onto) == o["closures"] and {lc.target_map for lc in onto} == {"out"}
+    assert all(0 <= lc.target_id < 10**6 for lc in onto)
