@@ -119,3 +119,29 @@ def test_executables_are_installed(repo_root):
     lib = repo_root / "install" / "bathy_lc_ros" / "lib" / "bathy_lc_ros"
     for exe in ("submap_builder", "detector", "backend"):
         assert os.access(lib / exe, os.X_OK), f"{lib / exe} missing: run scripts/setup_env.sh"
+
+
+def test_prior_map_parameters_and_a_missing_prior_map(context, tmp_path):
+    from bathy_lc_ros.ingest.prior_map import PriorMapError
+    from bathy_lc_ros.nodes.backend_core import BackendCore
+    from bathy_lc_ros.nodes.detector_core import DetectorCore
+    from bathy_lc_ros.nodes.diagnostics import Counters
+
+    extra = tmp_path / "prior.yaml"
+    missing = tmp_path / "earlier_survey"
+    extra.write_text(f"/**:\n  ros__parameters:\n    prior_map:\n      bags: ['{missing}']\n      offset_m: 200\n")
+    node = make_node(context, "--params-file", str(extra))
+    try:
+        p = declare_parameters(node)
+    finally:
+        node.destroy_node()
+    assert p.pipeline.prior_map.bags == (str(missing),) and p.pipeline.prior_map.offset_m == 200.0
+    node = make_node(context)
+    try:
+        assert declare_parameters(node).pipeline.prior_map.bags == ()  # none by default
+    finally:
+        node.destroy_node()
+    for core in (lambda: BackendCore(p.pipeline, p.ros, Counters()),
+                 lambda: DetectorCore(p.pipeline, p.ros, None, Counters())):
+        with pytest.raises(PriorMapError, match=f"prior map not found: {missing}"):
+            core()  # at start-up, before anything is subscribed (the node exits 2 with this line)

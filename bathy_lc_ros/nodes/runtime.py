@@ -212,7 +212,9 @@ def quiet_signals() -> None:
 
 def user_errors() -> tuple[type[BaseException], ...]:
     """Errors a node process reports in one line (exit 2) instead of a traceback."""
-    out: list[type[BaseException]] = [FileNotFoundError]
+    from ..io.bags import BagError  # e.g. a prior map that is missing or not an output bag
+
+    out: list[type[BaseException]] = [FileNotFoundError, BagError]
     try:
         from ..learning.weights import WeightsError
 
