@@ -165,7 +165,7 @@ def write_viz(writer, cfg, graph, submap_clouds: Mapping[int, np.ndarray], stamp
     if not poses:
         return
     frame = cfg.frames.map
-    lines = closure_lines(graph.closure_status(), poses)
+    lines = closure_lines(graph.closure_status(), {**graph.prior_poses(), **poses})  # closures onto prior maps too
     writer.write(cfg.topics.closure_markers, stamp_ns, closure_marker_array(lines, stamp_ns, frame, cfg.viz),
                  MARKER_ARRAY)
     if cloud:

@@ -151,6 +151,8 @@ def test_graph_corrects_the_mission_onto_fixed_prior_poses():
     err = [np.linalg.norm(poses[i][:3, 3] - T[:3, 3]) for i, T in enumerate(truth)]
     assert max(err) < 0.5, err  # from 150 m off to the prior map's frame
     assert g.stats["submaps"] == len(truth) and g.stats["prior_submaps"] == len(truth)
+    held = g.prior_poses()
+    assert sorted(held) == [t.id for t in prior] and all(np.allclose(held[t.id], t.T_odom_submap) for t in prior)
 
 
 def test_graph_keeps_the_correct_prior_closures_against_agreeing_wrong_ones():

@@ -230,6 +230,10 @@ class PoseGraph(ClosureSelection):
         """This mission's submaps (not the prior maps')."""
         return {n.id: values.atPose3(_key(n.id)).matrix() for n in self._mission}
 
+    def prior_poses(self) -> dict[int, np.ndarray]:
+        """Prior-map submap id (internal) -> T_map_submap (held fixed)."""
+        return {n.id: n.T_odom_submap for n in self._nodes[:self._first]}
+
     def optimized_poses(self) -> dict[int, np.ndarray]:
         """Submap id -> T_map_submap (4x4), current iSAM2 estimate."""
         return self._poses(self._estimate)

@@ -234,7 +234,7 @@ class BackendCore:
     def closure_markers(self, stamp_ns: int):
         """/loop_closures/markers: every closure the graph was offered, at the current submap poses, by verdict."""
         poses = self.graph.optimized_poses() if self.order else {}
-        lines = closure_lines(self.graph.closure_status(), poses)
+        lines = closure_lines(self.graph.closure_status(), {**self.graph.prior_poses(), **poses})
         return closure_marker_array(lines, stamp_ns, self.cfg.frames.map, self.cfg.viz)
 
     def map_cloud(self) -> np.ndarray:
