@@ -26,7 +26,7 @@ from .ingest.health import InputHealth
 from .ingest.mission_bag import (InputStats, first_ping_frame, iter_pings, no_submap_reason, open_mission, read_dr,
                                  read_extrinsic)
 from .ingest.odometry import OdometryBuffer
-from .ingest.prior_map import PriorMap, load_prior_maps, to_message_ids, weights_sha256
+from .ingest.prior_map import PriorMap, load_prior_maps, split_id, to_message_ids, weights_sha256
 from .submaps import SubmapBuilder
 from .types import LoopClosure, Submap, SubmapFeatures, Trajectory
 from .viz import reduce_submap, write_viz
@@ -146,7 +146,8 @@ class OfflinePipeline:
             graph = PoseGraph(cfg.backend, cfg.drift)
             for pm in res.prior_maps:
                 detector.add_prior_map(pm)
-                graph.add_prior_map(pm.submaps, cfg.prior_map)
+                graph.add_prior_map(pm.submaps, cfg.prior_map, *((pm.dr, pm.closures) if cfg.prior_map.poses == "joint"
+                                                                  else ()))
             self.self_check = SelfCheckedGraph(cfg.backend, cfg.submaps.radius_m)
             n_pings = reader.message_count(cfg.topics.pings)
             bar = _progress(n_pings, progress)
@@ -246,7 +247,8 @@ class OfflinePipeline:
         """res.closures follows the closures in the graph (PCM and the self-check may drop earlier ones and let
         held-out ones in); a closure is written to the bag when it first enters the graph.
         TODO(outputs issue): a dropped closure's message stays in the bag (no retraction topic yet)."""
-        kept = {p for p, state in graph.closure_status().items() if state == "kept"}
+        kept = {p for p, state in graph.closure_status().items()
+                if state == "kept" and split_id(p[0])[0] < 0}  # this mission's (not a prior map's own)
         res.closures = [c for c in res.closures if (c.source_id, c.target_id) in kept]
         have = {(c.source_id, c.target_id) for c in res.closures}
         for pair in sorted(kept - have, key=lambda p: (p[0], p[1])):

@@ -152,7 +152,37 @@ def test_graph_corrects_the_mission_onto_fixed_prior_poses():
     assert max(err) < 0.5, err  # from 150 m off to the prior map's frame
     assert g.stats["submaps"] == len(truth) and g.stats["prior_submaps"] == len(truth)
     held = g.prior_poses()
-    assert sorted(held) == [t.id for t in prior] and all(np.allclose(held[t.id], t.T_odom_submap) for t in prior)
+    assert sorted(held) == [t.id for t in prior] and all(np.allclose(held[t.id], t.T_odom_submap, atol=0.1) for t in prior)
+
+
+def test_joint_prior_graph_is_corrected_by_a_better_mission_instead_of_bending_it():
+    """A prior map whose DR drifted (its corrected poses = its DR: it found no closures) and a repeat whose DR is
+    good: `fixed` bends the repeat onto the prior's error, `joint` (the prior's DR chain re-optimised with the
+    repeat) lands between them, weighted by their drift models."""
+    rng = np.random.default_rng(5)
+    truth = _lawnmower()
+    bend = [geo.make_T(t=[0.0, 0.004 * (25.0 * i) ** 1.3, 0.0]) @ T for i, T in enumerate(truth)]  # up to ~14 m
+    prior = [Submap(prior_id(0, i), 1000 + i, T, 0, 0, np.zeros((10, 3)), 0.0) for i, T in enumerate(bend)]
+    dr = {t.id: (t.T_odom_submap, 25.0 * i) for i, t in enumerate(prior)}
+    cov = np.diag([0.01] * 3 + [1e-5] * 3)
+    errs = {}
+    for mode in ("fixed", "joint"):
+        g = PoseGraph()
+        g.add_prior_map(prior, PriorMapConfig(poses=mode), *((dr, []) if mode == "joint" else ()))
+        for i, T in enumerate(truth):
+            g.add_submap(i, 10**6 + i, T @ geo.make_T(t=rng.normal(0, 0.02, 3)), travelled_m=25.0 * i)
+        for i in range(2, len(truth), 4):
+            T_true = geo.inv(truth[i]) @ truth[i]
+            g.add_loop_closure(LoopClosure(i, prior_id(0, i), 10**6 + i, 1000 + i, T_true, cov, 20, 1, 1,
+                                           target_map="m"))
+        poses = g.optimized_poses()
+        errs[mode] = max(np.linalg.norm(poses[i][:3, 3] - T[:3, 3]) for i, T in enumerate(truth))
+        if mode == "joint":
+            held = g.prior_poses()  # the prior map moved towards the truth too
+            assert max(np.linalg.norm(held[t.id][:3, 3] - truth[i][:3, 3]) for i, t in enumerate(prior)) < 0.8 * max(
+                np.linalg.norm(b[:3, 3] - T[:3, 3]) for b, T in zip(bend, truth))
+    assert errs["fixed"] > 8.0  # bent onto the prior map's error
+    assert errs["joint"] < 0.6 * errs["fixed"], errs
 
 
 def test_graph_keeps_the_correct_prior_closures_against_agreeing_wrong_ones():

@@ -91,38 +91,62 @@ class PoseGraph(ClosureSelection):
         sig = np.sqrt(np.diag(self.drift.segment_covariance(distance_m)))
         return gtsam.noiseModel.Diagonal.Sigmas(sig[_PERM])  # gtsam order
 
-    def add_prior_map(self, submaps, config=None) -> None:
+    def add_prior_map(self, submaps, config=None, dr: dict | None = None, closures=()) -> None:
         """Submaps of an earlier mission (``Submap``-like: internal ``id``, ``stamp_ns``, ``T_odom_submap`` = its
-        corrected T_map_submap), before this mission's first submap. Their poses are held by tight priors; this
-        mission's first submap gets a prior as loose as the unknown offset between the frames
-        (``PriorMapConfig``), so closures onto them correct it; PCM's cycles through that offset carry its
-        covariance (a closure onto the prior map and one within this mission never contradict each other)."""
+        corrected T_map_submap), before this mission's first submap; this mission's first submap gets a prior as
+        loose as the unknown offset between the frames (``PriorMapConfig``), so closures onto them correct it.
+
+        ``prior_map.poses`` ``fixed``: their poses are held by tight priors, and PCM's cycles take their relative
+        poses as known. ``joint`` (``dr``: id -> (T_odom_submap DR, travelled_m); ``closures``: that mission's
+        closures, internal ids): the prior mission's graph is rebuilt (its first pose held, DR between its
+        submaps, its closures through PCM and the gate again) and optimised jointly with this one, so a prior map
+        worse than this mission's DR is corrected by it instead of bending it. Either way PCM's cycles through the
+        offset carry its covariance (a closure onto a prior map and one within this mission never contradict
+        each other)."""
         from ..config.prior_map import PriorMapConfig
         from ..ingest.prior_map import offset_covariance
 
         if len(self._nodes) > self._first:
             raise ValueError("prior maps are added before this mission's first submap")
         c = config or PriorMapConfig()
+        joint = dr is not None
         sig = np.r_[np.full(3, np.radians(c.pose_sigma_deg)), np.full(3, c.pose_sigma_m)]
         fixed = np.eye(6) * 1e-8  # PCM: the prior map's relative poses are known (its closures' errors dominate)
         g, vals = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        first = len(self._nodes)
+        prev = None
         for sm in submaps:
             sid = int(sm.id)
             if sid in self._index:
                 raise ValueError(f"duplicate submap id {sid}")
             T = check_T(sm.T_odom_submap, f"prior submap {sid} T_map_submap")
-            g.add(gtsam.PriorFactorPose3(_key(sid), _pose3(T), gtsam.noiseModel.Diagonal.Sigmas(sig)))
             vals.insert(_key(sid), _pose3(T))
-            node = _SubmapNode(sid, int(sm.stamp_ns), T, None)
+            if not joint:
+                g.add(gtsam.PriorFactorPose3(_key(sid), _pose3(T), gtsam.noiseModel.Diagonal.Sigmas(sig)))
+                node, seg = _SubmapNode(sid, int(sm.stamp_ns), T, None), fixed
+            else:
+                T_dr, trav = dr[sid]
+                node = _SubmapNode(sid, int(sm.stamp_ns), check_T(T_dr, f"prior submap {sid} DR pose"), float(trav))
+                if prev is None:  # as in its own run: its map coincides with its odom at the first submap
+                    g.add(gtsam.PriorFactorPose3(_key(sid), _pose3(T), gtsam.noiseModel.Diagonal.Sigmas(sig)))
+                    seg = offset_covariance(c) if first else None  # a second prior map: its own frame
+                else:
+                    g.add(gtsam.BetweenFactorPose3(_key(prev.id), _key(sid), _pose3(geo.inv(prev.T_odom_submap) @
+                                                                                  node.T_odom_submap),
+                                                   self._dr_noise(max(node.travelled_m - prev.travelled_m, 0.0))))
+                    seg = None
             self._index[sid] = len(self._nodes)
             self._nodes.append(node)
-            self._track_add(node, segment_cov=fixed)
+            self._track_add(node, segment_cov=seg)
+            prev = node
         if g.size() and self._update(g, vals) is None:
             raise RuntimeError("iSAM2 update failed while adding the prior map")
         self._base.push_back(g)
         self._graph_cache = None
         self._first = len(self._nodes)
         self._offset_cov = offset_covariance(c)
+        for lc in closures:  # the prior mission's own closures, judged again with everything else
+            self.add_loop_closure(lc)
 
     @property
     def _mission(self) -> list[_SubmapNode]:
@@ -231,8 +255,8 @@ class PoseGraph(ClosureSelection):
         return {n.id: values.atPose3(_key(n.id)).matrix() for n in self._mission}
 
     def prior_poses(self) -> dict[int, np.ndarray]:
-        """Prior-map submap id (internal) -> T_map_submap (held fixed)."""
-        return {n.id: n.T_odom_submap for n in self._nodes[:self._first]}
+        """Prior-map submap id (internal) -> T_map_submap, current estimate (held fixed unless ``joint``)."""
+        return {n.id: self._estimate.atPose3(_key(n.id)).matrix() for n in self._nodes[:self._first]}
 
     def optimized_poses(self) -> dict[int, np.ndarray]:
         """Submap id -> T_map_submap (4x4), current iSAM2 estimate."""

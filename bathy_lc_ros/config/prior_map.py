@@ -13,11 +13,16 @@ class PriorMapConfig:
                             "mission's odom frame and the prior maps' map frame (m), read as 2 sigma per axis. Both "
                             "frames start at a surface GNSS fix before the dive (a few m) plus the drift of the "
                             "descent: 20 m by default; raise it when the fixes may be far off")
+    poses: str = param("joint", choices=("joint", "fixed"), help="`joint`: the prior missions' graphs (their DR "
+                       "and closures, from their output bags) are optimised together with this one, so a prior map "
+                       "worse than this mission's DR is corrected by it instead of bending it; `fixed`: the prior "
+                       "maps' corrected poses are held by tight priors (pose_sigma_m / pose_sigma_deg)")
     yaw_sigma_deg: float = param(1.0, min=0.0, max=180.0, help="1-sigma heading offset between the frames (deg): "
                                  "the compass / INS alignment of each dive")
     depth_sigma_m: float = param(1.0, min=0.0, help="1-sigma depth offset between the frames (m): pressure sensor "
                                  "and tide")
-    pose_sigma_m: float = param(0.05, min=1e-6, help="prior-map submap poses are held by priors this tight (m)")
+    pose_sigma_m: float = param(0.05, min=1e-6, help="`fixed`: prior-map submap poses are held by priors this tight "
+                                "(m); `joint`: the first submap of each prior map")
     pose_sigma_deg: float = param(0.05, min=1e-6, help="... and this tight in rotation (deg)")
     max_sigma_m: float = param(0.7, min=0.0, help="a closure onto a prior map must be known this well (1-sigma, m) in "
                                "every horizontal direction (within the mission: verification.max_horizontal_sigma_m). "

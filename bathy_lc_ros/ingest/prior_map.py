@@ -53,6 +53,8 @@ class PriorMap:
     submaps: list[Submap]  # internal ids; T_odom_submap = the corrected T_map_submap of the prior mission
     features_cached: int = 0  # submaps whose features came from the bag (the same weights)
     own_ids: dict[int, int] = field(default_factory=dict)  # internal id -> the prior's own id
+    dr: dict[int, tuple[np.ndarray, float]] = field(default_factory=dict)  # internal id -> (DR pose, travelled_m)
+    closures: list[LoopClosure] = field(default_factory=list)  # its own closures (internal ids), in bag order
 
 
 def load_prior_maps(paths, topics: TopicsConfig | None = None, weights_sha: str | None = None) -> list[PriorMap]:
@@ -89,6 +91,8 @@ def _load(path: Path, index: int, name: str, topics: TopicsConfig, weights_sha: 
             submaps = [M.submap_from_msg(m.msg, f"prior map {path} {topics.submaps} #{m.index}")
                        for m in reader.messages([topics.submaps])]
             poses = [m.msg for m in reader.messages([topics.submap_poses])]
+            own_closures = ([M.loop_closure_from_msg(m.msg) for m in reader.messages([topics.loop_closures])]
+                            if topics.loop_closures in have else [])
             feats = {}
             if weights_sha is not None and topics.submap_features in have:
                 for m in reader.messages([topics.submap_features]):
@@ -109,14 +113,24 @@ def _load(path: Path, index: int, name: str, topics: TopicsConfig, weights_sha: 
     pm = PriorMap(name, path, index, [])
     for sm in sorted(submaps, key=lambda s: s.id):
         iid = prior_id(index, sm.id)
+        pm.dr[iid] = (sm.T_odom_submap, float(sm.travelled_m))
         sm.T_odom_submap = T_map[sm.id]
         pm.own_ids[iid] = sm.id
         sm.id = iid
         sm.features = feats.get(pm.own_ids[iid])
         pm.features_cached += sm.features is not None
         pm.submaps.append(sm)
-    log.info("prior map %s (%s): %d submaps, %d with cached features", name, path, len(pm.submaps),
-             pm.features_cached)
+    seen = set()
+    for lc in own_closures:  # within that mission (not onto its own prior maps), first of a pair
+        key = frozenset((lc.source_id, lc.target_id))
+        if lc.target_map or key in seen or lc.source_id not in T_map or lc.target_id not in T_map:
+            continue
+        seen.add(key)
+        from dataclasses import replace
+
+        pm.closures.append(replace(lc, source_id=prior_id(index, lc.source_id), target_id=prior_id(index, lc.target_id)))
+    log.info("prior map %s (%s): %d submaps, %d with cached features, %d closures", name, path, len(pm.submaps),
+             pm.features_cached, len(pm.closures))
     return pm
 
 

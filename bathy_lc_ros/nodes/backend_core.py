@@ -80,7 +80,8 @@ class BackendCore:
 
         self.graph = PoseGraph(self.cfg.backend, self.cfg.drift)
         for pm in self.prior_maps:
-            self.graph.add_prior_map(pm.submaps, self.cfg.prior_map)
+            self.graph.add_prior_map(pm.submaps, self.cfg.prior_map,
+                                     *((pm.dr, pm.closures) if self.cfg.prior_map.poses == "joint" else ()))
         old = getattr(self, "self_check", None)
         self.self_check = SelfCheckedGraph(self.cfg.backend, self.cfg.submaps.radius_m)
         if old is not None and why == "restart":  # the grids of submaps still to come stay useful
@@ -202,7 +203,7 @@ class BackendCore:
             # PCM and the self-check may drop closures accepted earlier and let in ones held out: self.closures
             # follows the graph. TODO(outputs issue): nothing is published about a dropped closure yet.
             status = self.graph.closure_status()
-            kept = {p for p, state in status.items() if state == "kept"}
+            kept = {p for p, state in status.items() if state == "kept" and p[0] not in self._prior_ids}
             self.closures = [c for c in self.closures if (c.source_id, c.target_id) in kept]
             have = {(c.source_id, c.target_id) for c in self.closures}
             self.closures += [self.graph.loop_closure(*p) for p in sorted(kept - have)]
