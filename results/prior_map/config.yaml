@@ -154,6 +154,7 @@ pipeline:
   prior_map:
     bags: []
     offset_m: 20.0
+    poses: joint
     yaw_sigma_deg: 1.0
     depth_sigma_m: 1.0
     pose_sigma_m: 0.05
