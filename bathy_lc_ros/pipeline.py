@@ -146,8 +146,7 @@ class OfflinePipeline:
             graph = PoseGraph(cfg.backend, cfg.drift)
             for pm in res.prior_maps:
                 detector.add_prior_map(pm)
-                graph.add_prior_map(pm.submaps, cfg.prior_map, *((pm.dr, pm.closures) if cfg.prior_map.poses == "joint"
-                                                                  else ()))
+                graph.add_prior_map(pm.submaps, cfg.prior_map, pm.dr, pm.closures)
             self.self_check = SelfCheckedGraph(cfg.backend, cfg.submaps.radius_m)
             n_pings = reader.message_count(cfg.topics.pings)
             bar = _progress(n_pings, progress)

@@ -96,9 +96,9 @@ class PoseGraph(ClosureSelection):
         corrected T_map_submap), before this mission's first submap; this mission's first submap gets a prior as
         loose as the unknown offset between the frames (``PriorMapConfig``), so closures onto them correct it.
 
-        ``prior_map.poses`` ``fixed``: their poses are held by tight priors, and PCM's cycles take their relative
-        poses as known. ``joint`` (``dr``: id -> (T_odom_submap DR, travelled_m); ``closures``: that mission's
-        closures, internal ids): the prior mission's graph is rebuilt (its first pose held, DR between its
+        ``prior_map.poses`` ``fixed`` (or no ``dr``): their poses are held by tight priors, and PCM's cycles take
+        their relative poses as known. ``joint`` (``dr``: id -> (T_odom_submap DR, travelled_m); ``closures``: that
+        mission's closures, internal ids): the prior mission's graph is rebuilt (its first pose held, DR between its
         submaps, its closures through PCM and the gate again) and optimised jointly with this one, so a prior map
         worse than this mission's DR is corrected by it instead of bending it. Either way PCM's cycles through the
         offset carry its covariance (a closure onto a prior map and one within this mission never contradict
@@ -109,7 +109,7 @@ class PoseGraph(ClosureSelection):
         if len(self._nodes) > self._first:
             raise ValueError("prior maps are added before this mission's first submap")
         c = config or PriorMapConfig()
-        joint = dr is not None
+        joint = dr is not None and c.poses == "joint"
         sig = np.r_[np.full(3, np.radians(c.pose_sigma_deg)), np.full(3, c.pose_sigma_m)]
         fixed = np.eye(6) * 1e-8  # PCM: the prior map's relative poses are known (its closures' errors dominate)
         g, vals = gtsam.NonlinearFactorGraph(), gtsam.Values()

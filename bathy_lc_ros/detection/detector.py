@@ -222,22 +222,7 @@ class LoopClosureDetector:
         st._add("matching", time.perf_counter() - t0)
 
         closures: list[LoopClosure] = []
-        tried = 0
-        for n, tid, m in accepted:
-            n, score = (n, float("nan")) if learned else (0, float(n))
-            enough = len(closures) >= (mc.max_closures_per_source if mc.keep_multiple else 1)
-            if enough or tried >= mc.max_registrations:
-                self._reject(tid, n, "not_best", score=score)
-                continue
-            tried += 1
-            self._register(submap, self._submaps[tid], m, n, closures, score)
-        fallback = mc.dr_fallback_registrations if not closures else 0
-        for i, (n, tid) in enumerate(few):  # GICP from DR alone: what the descriptors missed
-            if i >= fallback or closures:
-                self._reject(tid, n, "too_few_matches")
-                continue
-            st.dr_fallback_registrations += 1
-            self._register(submap, self._submaps[tid], None, n, closures)
+        self._register_ranked(submap, self._submaps, accepted, few, closures, learned=learned)
         if self.prior.maps:
             closures += self._prior_closures(submap, fs)
 
@@ -249,6 +234,27 @@ class LoopClosureDetector:
         st._add("total", time.perf_counter() - t_start)
         return closures
 
+    def _register_ranked(self, s: Submap, targets: dict[int, Submap], accepted: list, few: list,
+                         closures: list[LoopClosure], learned: bool = True, **kw) -> None:
+        """Register ``accepted`` ((match count or pair score, target id, matches), best first) until enough verify
+        or ``max_registrations`` were tried; when none verified, GICP from the prior alone on the first
+        ``dr_fallback_registrations`` of ``few`` ((match count, target id), nearest first: what the descriptors
+        missed). The rest are rejected as not_best / too_few_matches. ``kw``: to :meth:`_register`."""
+        mc = self.config.matching
+        limit = mc.max_closures_per_source if mc.keep_multiple else 1
+        for k, (n, tid, m) in enumerate(accepted):
+            n, score = (n, float("nan")) if learned else (0, float(n))
+            if len(closures) >= limit or k >= mc.max_registrations:
+                self._reject(tid, n, "not_best", score=score)
+                continue
+            self._register(s, targets[tid], m, n, closures, score, **kw)
+        fallback = mc.dr_fallback_registrations if not closures else 0
+        for i, (n, tid) in enumerate(few):
+            if i >= fallback or closures:
+                self._reject(tid, n, "too_few_matches")
+                continue
+            self.stats.dr_fallback_registrations += 1
+            self._register(s, targets[tid], None, n, closures, **kw)
 
     def _prior_closures(self, s: Submap, fs) -> list[LoopClosure]:
         """Closures of ``s`` onto the prior maps: ``s`` placed in their frame by the relocalisation estimate
@@ -268,27 +274,18 @@ class LoopClosureDetector:
                 continue
             m = match_features(fs, t.features, T_map_s, t.T_odom_submap, mc.weight_quantile, mc.descriptor_threshold,
                                mc.depth_gate_m, mc.cross_check)
-            (scored if m.num_matches >= mc.min_matches else few).append((m.num_matches, tid, m))
+            if m.num_matches >= mc.min_matches:
+                scored.append((m.num_matches, tid, m))
+            else:
+                few.append((m.num_matches, tid))
         xy = T_map_s[:2, 3]
         dist = lambda tid: float(np.hypot(*(self.prior.submaps[tid].T_odom_submap[:2, 3] - xy)))  # noqa: E731
         scored.sort(key=lambda a: (-a[0], dist(a[1]), a[1]))
         few.sort(key=lambda a: (dist(a[1]), a[1]))
         st._add("matching", time.perf_counter() - t0)
         out: list[LoopClosure] = []
-        limit = mc.max_closures_per_source if mc.keep_multiple else 1
-        for k, (n, tid, m) in enumerate(scored):
-            if len(out) >= limit or k >= mc.max_registrations:
-                self._reject(tid, n, "not_best")
-                continue
-            self._register(s_map, self.prior.submaps[tid], m, n, out, C_dr=C, max_sigma_m=self.prior.config.max_sigma_m)
-        fallback = mc.dr_fallback_registrations if not out else 0
-        for i, (n, tid, _m) in enumerate(few):  # GICP from the predicted pose: what the descriptors missed
-            if i >= fallback or out:
-                self._reject(tid, n, "too_few_matches")
-                continue
-            st.dr_fallback_registrations += 1
-            self._register(s_map, self.prior.submaps[tid], None, n, out, C_dr=C,
-                           max_sigma_m=self.prior.config.max_sigma_m)
+        self._register_ranked(s_map, self.prior.submaps, scored, few, out, C_dr=C,
+                              max_sigma_m=self.prior.config.max_sigma_m)
         out = [dataclasses.replace(lc, target_map=self.prior.name_of(lc.target_id)) for lc in out]
         st.prior_closures += len(out)
         self.prior.closures_found(s, out)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -126,8 +126,6 @@ def _load(path: Path, index: int, name: str, topics: TopicsConfig, weights_sha: 
         if lc.target_map or key in seen or lc.source_id not in T_map or lc.target_id not in T_map:
             continue
         seen.add(key)
-        from dataclasses import replace
-
         pm.closures.append(replace(lc, source_id=prior_id(index, lc.source_id), target_id=prior_id(index, lc.target_id)))
     log.info("prior map %s (%s): %d submaps, %d with cached features, %d closures", name, path, len(pm.submaps),
              pm.features_cached, len(pm.closures))
@@ -146,8 +144,6 @@ def to_message_ids(lc: LoopClosure, maps: list[PriorMap]) -> LoopClosure:
     k, own = split_id(lc.target_id)
     if k < 0:
         return lc
-    from dataclasses import replace
-
     return replace(lc, target_id=own, target_map=maps[k].name)
 
 
@@ -157,8 +153,6 @@ def from_message_ids(lc: LoopClosure, maps: list[PriorMap]) -> LoopClosure:
         return lc
     for pm in maps:
         if pm.name == lc.target_map:
-            from dataclasses import replace
-
             return replace(lc, target_id=prior_id(pm.index, lc.target_id))
     raise ValueError(f"closure {lc.source_id} -> {lc.target_id} is onto prior map {lc.target_map!r}, which this "
                      f"node does not hold (prior_map.bags: {[pm.name for pm in maps] or 'none'})")

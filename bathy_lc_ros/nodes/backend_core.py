@@ -80,8 +80,7 @@ class BackendCore:
 
         self.graph = PoseGraph(self.cfg.backend, self.cfg.drift)
         for pm in self.prior_maps:
-            self.graph.add_prior_map(pm.submaps, self.cfg.prior_map,
-                                     *((pm.dr, pm.closures) if self.cfg.prior_map.poses == "joint" else ()))
+            self.graph.add_prior_map(pm.submaps, self.cfg.prior_map, pm.dr, pm.closures)
         old = getattr(self, "self_check", None)
         self.self_check = SelfCheckedGraph(self.cfg.backend, self.cfg.submaps.radius_m)
         if old is not None and why == "restart":  # the grids of submaps still to come stay useful
