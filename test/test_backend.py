@@ -100,8 +100,9 @@ def test_loop_closures_cut_ate_by_90_percent(sim, square_default):
     print(f"ATE DR {ate_dr:.3f} m -> optimised {ate_opt:.3f} m")
     assert ate_dr > 3.0  # the drift is real
     assert ate_opt <= 0.1 * ate_dr
-    assert pg.stats == {"submaps": len(idx), "closures_accepted": len(idx) - PER_LAP,
-                        "closures_rejected": {}, "update_failures": 0}
+    stats = {k: v for k, v in pg.stats.items() if k != "dr_bias"}  # dr_bias: test_dr_bias.py
+    assert stats == {"submaps": len(idx), "closures_accepted": len(idx) - PER_LAP,
+                     "closures_rejected": {}, "update_failures": 0}
     # map == odom at the first submap; T_map_odom is the latest correction
     np.testing.assert_allclose(pg.optimized_poses()[0], T_dr[0], atol=1e-5)
     k = len(idx) - 1
@@ -128,7 +129,7 @@ def _max_shift(a: dict, b: dict) -> float:
 def test_wrong_closure_robust_vs_plain(sim, square_default):
     """The kernel alone (closure selection off: since PCM + the gate, the defaults never let this closure in)."""
     wrong = (80, 60)  # 20 m off, between unrelated submaps of laps 2 and 1
-    off = dict(pcm=False, gate=False)
+    off = dict(pcm=False, gate=False, dr_bias=False)  # the DR bias gives a wrong closure a lever on the whole mission
     robust_cfg, plain_cfg = BackendConfig(**off), BackendConfig(robust_kernel="none", **off)
     robust = _max_shift(run_square(sim, robust_cfg, wrong=wrong).optimized_poses(),
                         run_square(sim, robust_cfg).optimized_poses())
@@ -168,10 +169,11 @@ def test_closure_with_tight_x_loose_y_corrects_only_x():
 
 
 def test_marginal_covariance_order_and_growth():
-    pg = PoseGraph()
+    pg, walk = PoseGraph(), PoseGraph(BackendConfig(dr_bias=False))
     for k in range(5):
-        pg.add_submap(k, k * NS, geo.make_T(t=[25.0 * k, 0.0, 0.0]), travelled_m=25.0 * k)
-    m0, m4 = pg.marginal_covariance(0), pg.marginal_covariance(4)
+        for g in (pg, walk):
+            g.add_submap(k, k * NS, geo.make_T(t=[25.0 * k, 0.0, 0.0]), travelled_m=25.0 * k)
+    m0, m4 = walk.marginal_covariance(0), walk.marginal_covariance(4)
     assert m4.shape == (6, 6) and np.allclose(m4, m4.T)
     assert np.all(np.linalg.eigvalsh(m4) > 0)
     assert np.trace(m4) > np.trace(m0)
@@ -179,6 +181,14 @@ def test_marginal_covariance_order_and_growth():
     # along-track: the drift model's random walk over 100 m (1 % at 1 km: 10 m * sqrt(0.1))
     np.testing.assert_allclose(np.sqrt(m4[0, 0]), 0.01 * np.sqrt(100.0 * 1000.0), rtol=0.02)
     assert m4[1, 1] > m4[0, 0]  # cross-track also gets the yaw drift
+    # with the DR bias (defaults: scale 1 %, course 1 deg, drift 0.02 m/s) over 100 m and 4 s, first order
+    b = pg.marginal_covariance(4)
+    c = BackendConfig()
+    np.testing.assert_allclose(b[0, 0], m4[0, 0] + (c.dr_bias_scale_sigma * 100.0) ** 2
+                               + (c.dr_bias_drift_sigma_mps * 4.0) ** 2, rtol=1e-3)
+    np.testing.assert_allclose(b[1, 1], m4[1, 1] + (np.radians(c.dr_bias_course_sigma_deg) * 100.0) ** 2
+                               + (c.dr_bias_drift_sigma_mps * 4.0) ** 2, rtol=1e-3)
+    np.testing.assert_allclose(b[3:, 3:], m4[3:, 3:], rtol=1e-6, atol=1e-15)  # the bias does not touch the rotations
 
 
 def test_submap_input_validation():
@@ -285,8 +295,9 @@ def test_corrected_trajectory_interpolation_known_answer():
     # closure selection off: the second closure (0.2 rad from DR, while the first one pins submap 1) is meant to
     # contradict DR and the first closure, a known answer for the interpolation; PCM and the gate would (rightly)
     # hold it out
+    # and the random-walk DR model alone (a bias would carry the first correction on to submap 2)
     cfg = BackendConfig(robust_kernel="none", min_closure_sigma_trans_m=1e-6, min_closure_sigma_rot_deg=1e-6,
-                        pcm=False, gate=False)
+                        pcm=False, gate=False, dr_bias=False)
     pg = PoseGraph(cfg)
     pg.add_submap(0, 0, np.eye(4))
     pg.add_submap(1, 10 * NS, geo.make_T(t=[10.0, 0.0, 0.0]))

@@ -19,11 +19,12 @@ def straight_track(length_m: float, spacing_m: float) -> list[np.ndarray]:
 def test_accumulated_sigma_does_not_depend_on_the_submap_spacing(spacing):
     """Issue: chaining 1 km gave 2.0 / 3.2 / 4.5 m at 10 / 25 / 50 m spacing; the model says 10 m (1 % at 1 km)."""
     from bathy_lc_ros.backend import PoseGraph
+    from bathy_lc_ros.config.backend import BackendConfig
 
     cfg = DriftConfig(horizontal_fraction=0.01, reference_distance_m=1000.0, yaw_deg=1e-4, min_sigma_trans_m=1e-6,
                       min_sigma_rot_deg=1e-6)
     poses = straight_track(1000.0, spacing)
-    track, pg = DriftTrack(DriftModel(cfg)), PoseGraph(drift=cfg)
+    track, pg = DriftTrack(DriftModel(cfg)), PoseGraph(BackendConfig(dr_bias=False), drift=cfg)  # the random walk
     for k, T in enumerate(poses):
         track.add(k, T, travelled_m=k * spacing)
         pg.add_submap(k, (k + 1) * 10**9, T, travelled_m=k * spacing)

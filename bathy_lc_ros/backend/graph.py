@@ -20,6 +20,7 @@ from ..types import Trajectory
 from .closures import ClosureChanges, ClosureSelection, _Closure
 from .convert import _PERM, check_T, from_gtsam_cov
 from .convert import key as _key, pose3 as _pose3
+from .dr_bias import bias_key, bias_prior, dr_bias_factor, read_bias
 from .pcm import ConsistencyPool, Key
 
 log = logging.getLogger("bathy_lc_ros.backend")
@@ -64,6 +65,7 @@ class PoseGraph(ClosureSelection):
         self._estimate = gtsam.Values()  # last good iSAM2 estimate
         self._first = 0  # position of this mission's first submap (prior-map submaps come first)
         self._offset_cov: np.ndarray | None = None  # the unknown odom -> prior-map offset (world frame)
+        self._prior_missions = 0  # prior maps optimised jointly (each has its own DR bias)
 
     # ------------------------------------------------------------------ factors in force
     @property
@@ -91,6 +93,35 @@ class PoseGraph(ClosureSelection):
         sig = np.sqrt(np.diag(self.drift.segment_covariance(distance_m)))
         return gtsam.noiseModel.Diagonal.Sigmas(sig[_PERM])  # gtsam order
 
+    def _dr_factors(self, prev: _SubmapNode | None, node: _SubmapNode, mission: int,
+                    values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
+        """The DR factor from ``prev`` to ``node`` (a mission's first node: its bias variable and prior instead)."""
+        g = gtsam.NonlinearFactorGraph()
+        c, kb = self.config, bias_key(mission)
+        if prev is None:
+            if c.dr_bias:
+                values.insert(kb, np.zeros(4))
+                g.add(bias_prior(kb, c.dr_bias_scale_sigma, c.dr_bias_course_sigma_deg, c.dr_bias_drift_sigma_mps))
+            return g
+        Z = geo.inv(prev.T_odom_submap) @ node.T_odom_submap
+        if node.travelled_m is not None and prev.travelled_m is not None:
+            dist = max(node.travelled_m - prev.travelled_m, 0.0)
+        else:
+            dist = float(np.linalg.norm(Z[:3, 3]))
+        noise = self._dr_noise(dist)
+        if c.dr_bias:
+            yaw = float(np.arctan2(prev.T_odom_submap[1, 0], prev.T_odom_submap[0, 0]))
+            g.add(dr_bias_factor(_key(prev.id), _key(node.id), kb, Z, yaw, (node.stamp_ns - prev.stamp_ns) * 1e-9,
+                                 noise))
+        else:
+            g.add(gtsam.BetweenFactorPose3(_key(prev.id), _key(node.id), _pose3(Z), noise))
+        return g
+
+    def dr_bias(self, mission: int = 0):
+        """The estimated DR bias (``DrBias``: scale, course, drift) of this mission (0) or a joint prior map
+        (1, 2, ... in the order added); None when ``dr_bias`` is off."""
+        return read_bias(self._estimate, bias_key(mission))
+
     def add_prior_map(self, submaps, config=None, dr: dict | None = None, closures=()) -> None:
         """Submaps of an earlier mission (``Submap``-like: internal ``id``, ``stamp_ns``, ``T_odom_submap`` = its
         corrected T_map_submap), before this mission's first submap; this mission's first submap gets a prior as
@@ -114,6 +145,8 @@ class PoseGraph(ClosureSelection):
         fixed = np.eye(6) * 1e-8  # PCM: the prior map's relative poses are known (its closures' errors dominate)
         g, vals = gtsam.NonlinearFactorGraph(), gtsam.Values()
         first = len(self._nodes)
+        if joint:
+            self._prior_missions += 1
         prev = None
         for sm in submaps:
             sid = int(sm.id)
@@ -131,10 +164,8 @@ class PoseGraph(ClosureSelection):
                     g.add(gtsam.PriorFactorPose3(_key(sid), _pose3(T), gtsam.noiseModel.Diagonal.Sigmas(sig)))
                     seg = offset_covariance(c) if first else None  # a second prior map: its own frame
                 else:
-                    g.add(gtsam.BetweenFactorPose3(_key(prev.id), _key(sid), _pose3(geo.inv(prev.T_odom_submap) @
-                                                                                  node.T_odom_submap),
-                                                   self._dr_noise(max(node.travelled_m - prev.travelled_m, 0.0))))
                     seg = None
+                g.push_back(self._dr_factors(prev, node, self._prior_missions, vals))
             self._index[sid] = len(self._nodes)
             self._nodes.append(node)
             self._track_add(node, segment_cov=seg)
@@ -174,6 +205,7 @@ class PoseGraph(ClosureSelection):
                 sig = np.maximum(sig, np.sqrt(np.diag(self._offset_cov))[_PERM])
             new_graph.add(gtsam.PriorFactorPose3(_key(submap_id), _pose3(T_odom_submap),
                                                  gtsam.noiseModel.Diagonal.Sigmas(sig)))
+            new_graph.push_back(self._dr_factors(None, node, 0, new_values))
             T_map_submap_init = T_odom_submap
         else:
             prev = self._nodes[-1]
@@ -181,15 +213,10 @@ class PoseGraph(ClosureSelection):
                 raise ValueError(f"submap {submap_id} (stamp {stamp_ns}) arrives out of order: the last one is "
                                  f"{prev.id} (stamp {prev.stamp_ns}); ids and stamps must strictly increase")
             T_prev_cur = geo.inv(prev.T_odom_submap) @ T_odom_submap
-            if node.travelled_m is not None and prev.travelled_m is not None:
-                dist = node.travelled_m - prev.travelled_m
-                if dist < 0:
-                    raise ValueError(f"submap {submap_id}: travelled_m {node.travelled_m} decreases "
-                                     f"(previous {prev.travelled_m})")
-            else:
-                dist = float(np.linalg.norm(T_prev_cur[:3, 3]))
-            new_graph.add(gtsam.BetweenFactorPose3(_key(prev.id), _key(submap_id), _pose3(T_prev_cur),
-                                                   self._dr_noise(dist)))
+            if node.travelled_m is not None and prev.travelled_m is not None and node.travelled_m < prev.travelled_m:
+                raise ValueError(f"submap {submap_id}: travelled_m {node.travelled_m} decreases "
+                                 f"(previous {prev.travelled_m})")
+            new_graph.push_back(self._dr_factors(prev, node, 0, new_values))
             T_map_prev = self._estimate.atPose3(_key(prev.id)).matrix()
             T_map_submap_init = T_map_prev @ T_prev_cur  # DR through the current correction
         new_values.insert(_key(submap_id), _pose3(T_map_submap_init))
@@ -269,6 +296,9 @@ class PoseGraph(ClosureSelection):
         initial = gtsam.Values()
         for n in self._nodes:
             initial.insert(_key(n.id), _pose3(n.T_odom_submap))
+        for m in range(self._prior_missions + 1):
+            if self._estimate.exists(bias_key(m)):
+                initial.insert(bias_key(m), np.zeros(4))
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(max_iterations)
         params.setRelativeErrorTol(1e-10)
@@ -310,7 +340,8 @@ class PoseGraph(ClosureSelection):
     def stats(self) -> dict:
         """submaps; closures_accepted (in the graph now); closures_rejected {reason: n}: refusals per call
         (unknown_submap, self_loop, duplicate, bad_pose, bad_covariance, update_failed), the pooled closures held
-        out now (pcm_inconsistent, inconsistent_with_graph) and removals (removed:<reason>); update_failures."""
+        out now (pcm_inconsistent, inconsistent_with_graph) and removals (removed:<reason>); update_failures;
+        dr_bias (this mission's estimate: scale, course_deg, drift_mps) when ``dr_bias`` is on."""
         rejected = Counter(self._rejected)
         for k in self._closures:
             if k not in self._kept:
@@ -320,6 +351,10 @@ class PoseGraph(ClosureSelection):
                "closures_rejected": dict(rejected), "update_failures": self._failures}
         if self._first:
             out["prior_submaps"] = self._first
+        bias = self.dr_bias()
+        if bias is not None:
+            out["dr_bias"] = {"scale": bias.scale, "course_deg": float(np.degrees(bias.course_rad)),
+                              "drift_mps": list(bias.drift_mps)}
         return out
 
 

@@ -33,6 +33,16 @@ class BackendConfig:
     min_closure_sigma_rot_deg: float = param(0.01, min=1e-6, max=10.0,
                                              help="Floor on loop-closure rotation sigmas, deg.")
 
+    dr_bias: bool = param(True, help="Estimate one DR bias per mission in the graph (DVL scale factor, course bias, "
+                          "constant drift; backend/dr_bias.py): loop closures then correct the whole mission's "
+                          "systematic DR error, not only the segments between their ends. false = random-walk DR "
+                          "factors only.")
+    dr_bias_scale_sigma: float = param(0.01, min=1e-6, max=0.5, help="DR bias prior: DVL scale factor sigma "
+                                       "(0.01 = 1 %; DVL scale errors are typically 0.1-1 %).")
+    dr_bias_course_sigma_deg: float = param(1.0, min=1e-4, max=30.0, help="DR bias prior: course bias sigma, deg.")
+    dr_bias_drift_sigma_mps: float = param(0.02, min=1e-6, max=2.0, help="DR bias prior: constant position drift "
+                                           "sigma per horizontal axis, m/s.")
+
     pcm: bool = param(True, help="Pairwise consistency maximisation: only the largest set of mutually consistent "
                       "closures (DR cycle test) goes into the graph; the others wait in the pool and come in if "
                       "their set becomes the largest (Mangelson et al., ICRA 2018).")

@@ -156,6 +156,12 @@ class VerificationConfig:
                                        "below this effective slope are still inflated to inflate_sigma_m (a safety "
                                        "net for relief-free seabed: below every slope seen on the simulated "
                                        "families, 0.025 lowest)")
+    weak_ramp_slope: float = param(0.05, min=0.0, max=1.0, help="with weak_sigma_scale > 0: a registration whose "
+                                   "weakest direction's slope lies between min_effective_slope and this is scaled "
+                                   "too, from weak_sigma_scale down to 1 here (log-linear): no jump at the "
+                                   "threshold. Measured (SIMULATION, low-relief repeat survey): 3 closures at "
+                                   "slopes 0.035-0.036 had yaw errors of 1.0-1.5 deg at 2-3 sigma of their "
+                                   "unscaled covariance; 0 = off")
     max_horizontal_sigma_m: float = param(1.5, min=0.01, help="degenerate: a horizontal direction of the "
                                           "published covariance (at the source submap origin) is less certain "
                                           "than this (flat seabed, along a crest or a trench, a small overlap far "

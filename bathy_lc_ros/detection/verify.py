@@ -176,7 +176,8 @@ class PairVerifier:
         info = constraint_information(surf_pub, Pfit_pub, T_pub, max_dist=v.fit_max_dist_m, tau=v.fit_tau_m,
                                       scale=v.covariance_scale, min_effective_slope=v.min_effective_slope,
                                       inflate_sigma_m=v.inflate_sigma_m, weak_sigma_scale=v.weak_sigma_scale,
-                                      inflate_below_slope=v.inflate_below_slope, floor_trans_m=rc.cov_floor_trans_m,
+                                      inflate_below_slope=v.inflate_below_slope,
+                                      weak_ramp_slope=v.weak_ramp_slope, floor_trans_m=rc.cov_floor_trans_m,
                                       floor_rot_deg=rc.cov_floor_rot_deg, model_error=self.model_error,
                                       distortion_sigmas=dist, cluster_m=v.cluster_m)
         if info is None:

@@ -97,6 +97,7 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
                            max_dist: float = 3.0, tau: float = 1.0, scale: float = 1.0,
                            min_effective_slope: float = 0.03, inflate_sigma_m: float = 100.0,
                            weak_sigma_scale: float = 0.0, inflate_below_slope: float = 0.0,
+                           weak_ramp_slope: float = 0.0,
                            floor_trans_m: float = 0.0, floor_rot_deg: float = 0.0,
                            model_error: tuple[float, float, float, float] | None = None,
                            distortion_sigmas: tuple[float, float] | None = None,
@@ -110,7 +111,9 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
     Weak directions (effective slope < ``min_effective_slope``) get ``inflate_sigma_m``; with ``weak_sigma_scale``
     > 0 only those below ``inflate_below_slope`` do, and a registration with weak directions above it keeps its
     data covariance scaled by ``weak_sigma_scale`` (sigma) as a whole: low relief still constrains the pose, the
-    information is only less trustworthy there."""
+    information is only less trustworthy there. ``weak_ramp_slope`` > ``min_effective_slope``: a registration whose
+    weakest direction lies between the two is scaled too, from ``weak_sigma_scale`` at ``min_effective_slope`` down to
+    1 at ``weak_ramp_slope`` (log-linear), so the covariance does not jump at the threshold."""
     r, J, P = residual_jacobians(surface, source_points, T_target_source, max_dist, tau, distortion_sigmas is not None)
     n = len(r)
     if n < 12:
@@ -131,6 +134,9 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
     weak = slopes < min_effective_slope
     hard = weak & (slopes < inflate_below_slope) if weak_sigma_scale > 0 else weak
     k2 = weak_sigma_scale ** 2 if (weak & ~hard).any() else 1.0
+    if weak_sigma_scale > 1.0 and not weak.any() and weak_ramp_slope > min_effective_slope > 0:
+        f = math.log(weak_ramp_slope / slopes[0]) / math.log(weak_ramp_slope / min_effective_slope)
+        k2 = weak_sigma_scale ** (2.0 * min(max(f, 0.0), 1.0))
     # a weak direction (scaled, about c) in the pose's coordinates (about the source origin): Ad(translation c)
     Vw = adjoint(make_T(t=c)) @ (V[:, hard] / D[:, None])
     prior = np.zeros((J.shape[1], J.shape[1]))

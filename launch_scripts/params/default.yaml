@@ -119,6 +119,7 @@
         inflate_sigma_m: 100.0
         weak_sigma_scale: 2.5
         inflate_below_slope: 0.015
+        weak_ramp_slope: 0.05
         max_horizontal_sigma_m: 1.5
         max_yaw_sigma_deg: 1.5
         distortion_length_m: 100.0
@@ -139,6 +140,10 @@
       iterations_per_closure: 20
       min_closure_sigma_trans_m: 0.01
       min_closure_sigma_rot_deg: 0.01
+      dr_bias: true
+      dr_bias_scale_sigma: 0.01
+      dr_bias_course_sigma_deg: 1.0
+      dr_bias_drift_sigma_mps: 0.02
       pcm: true
       pcm_level: 0.999
       gate: true

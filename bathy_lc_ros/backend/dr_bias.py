@@ -1,0 +1,118 @@
+"""The systematic part of DVL/INS dead reckoning, estimated in the pose graph: one bias per mission.
+
+A random-walk DR model (independent noise per segment) cannot explain the errors that dominate DVL navigation: a
+DVL scale factor s (sound speed, mounting), a course bias b (DVL-to-heading misalignment, compass bias) and a
+constant drift c of the integrated position (m/s, world frame: a current on an unaided segment). They are the same
+for every segment, so a few loop closures observe them and the correction reaches the whole mission, not only the
+segments between the closure's ends (measured on a simulated low-relief repeat survey: with the closures at their
+true poses, ATE 6.7 m DR -> 8.2 m without the bias, 2.6 m with it).
+
+Model of one DR increment Z = T_odom_i^-1 T_odom_j (translation t in frame i, DR heading psi_i, duration dt):
+the true increment has the rotation of Z and the translation ``Rz(-b) (t - Rz(-psi_i) c dt) / (1 + s)`` (x, y; z
+as measured). Bias vector (s, b rad, cx, cy m/s), a zero-mean prior per mission.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import gtsam
+import numpy as np
+
+_S = np.array([[0.0, -1.0], [1.0, 0.0]])  # d/da Rz(a) = S Rz(a) (2-D)
+
+
+class DrBias(NamedTuple):
+    scale: float  # DVL scale factor error (0.01 = DR travels 1 % too far)
+    course_rad: float  # DR course rotated by this from the true one (counter-clockwise, ENU)
+    drift_mps: tuple[float, float]  # constant DR position drift (x, y), world (odom) frame
+
+
+def bias_key(mission: int) -> int:
+    """gtsam key of a mission's bias (0: this mission; 1, 2, ...: prior maps in the order added)."""
+    return gtsam.symbol("b", mission)
+
+
+def _rz2(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s], [s, c]])
+
+
+def corrected_increment(Z: np.ndarray, yaw_i: float, dt_s: float, bias) -> tuple[np.ndarray, np.ndarray]:
+    """(the true increment (4, 4) under ``bias`` = (s, b, cx, cy), d translation / d bias (3, 4)).
+
+    ``Z``: DR increment T_odom_i^-1 T_odom_j; ``yaw_i``: DR heading at i (rad); ``dt_s``: its duration."""
+    s, b, cx, cy = (float(v) for v in bias)
+    t = np.asarray(Z, dtype=float)[:3, 3]
+    R_b = _rz2(-b)
+    R_c = _rz2(-yaw_i) * dt_s
+    u = t[:2] - R_c @ np.array([cx, cy])
+    t2 = R_b @ u / (1.0 + s)
+    J = np.zeros((3, 4))
+    J[:2, 0] = -t2 / (1.0 + s)
+    J[:2, 1] = -_S @ t2
+    J[:2, 2:] = -(R_b @ R_c) / (1.0 + s)
+    Zc = np.array(Z, dtype=float)
+    Zc[:2, 3] = t2
+    return Zc, J
+
+
+def increment_error(Zc: np.ndarray, T_i: np.ndarray, T_j: np.ndarray) -> np.ndarray:
+    """Reference twin of the factor's error (gtsam order: rotation, translation): Log(Zc^-1 T_i^-1 T_j)."""
+    return gtsam.Pose3(Zc).localCoordinates(gtsam.Pose3(T_i).between(gtsam.Pose3(T_j)))
+
+
+def dr_bias_factor(key_i: int, key_j: int, key_b: int, Z: np.ndarray, yaw_i: float, dt_s: float,
+                   noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """Between-factor of a DR increment whose measurement depends on the mission's bias (exact Jacobians)."""
+    Z = np.array(Z, dtype=float)
+
+    def error(this, values: gtsam.Values, H) -> np.ndarray:
+        X_i, X_j = values.atPose3(key_i), values.atPose3(key_j)
+        Zc, J = corrected_increment(Z, yaw_i, dt_s, values.atVector(key_b))
+        Zp = gtsam.Pose3(Zc)
+        Hi, Hj = np.zeros((6, 6), order="F"), np.zeros((6, 6), order="F")
+        B = X_i.between(X_j, Hi, Hj)
+        E = Zp.between(B)
+        Hlog = np.zeros((6, 6), order="F")
+        e = gtsam.Pose3.Logmap(E, Hlog)
+        if H is not None:
+            H[0] = Hlog @ Hi
+            H[1] = Hlog @ Hj
+            # Zc(bias + d) = Zc Exp([0; Rz^T J d]) -> E = Exp(-[0; Rz^T J d]) E
+            dxi = np.zeros((6, 4))
+            dxi[3:] = Zc[:3, :3].T @ J
+            H[2] = -Hlog @ E.inverse().AdjointMap() @ dxi
+        return e
+
+    return gtsam.CustomFactor(noise, [key_i, key_j, key_b], error)
+
+
+def bias_prior(key_b: int, scale_sigma: float, course_sigma_deg: float, drift_sigma_mps: float
+               ) -> gtsam.PriorFactorVector:
+    sig = np.array([scale_sigma, math.radians(course_sigma_deg), drift_sigma_mps, drift_sigma_mps])
+    return gtsam.PriorFactorVector(key_b, np.zeros(4), gtsam.noiseModel.Diagonal.Sigmas(sig))
+
+
+def read_bias(values: gtsam.Values, key_b: int) -> DrBias | None:
+    if not values.exists(key_b):
+        return None
+    v = values.atVector(key_b)
+    return DrBias(float(v[0]), float(v[1]), (float(v[2]), float(v[3])))
+
+
+def bias_relative_covariance(T_odom_target: np.ndarray, T_odom_source: np.ndarray, dt_s: float, scale_sigma: float,
+                             course_sigma_deg: float, drift_sigma_mps: float) -> np.ndarray:
+    """(6, 6) covariance that the bias prior alone gives the relative pose T_target^-1 T_source (right perturbation,
+    source frame): the DR displacement d between them and the time dt between them, first order,
+    d_true = d - s d - b (z x d) - c dt."""
+    d = np.asarray(T_odom_source, dtype=float)[:2, 3] - np.asarray(T_odom_target, dtype=float)[:2, 3]
+    J = np.zeros((3, 4))
+    J[:2, 0] = -d
+    J[:2, 1] = -_S @ d
+    J[:2, 2:] = -abs(float(dt_s)) * np.eye(2)
+    Sb = np.diag(np.array([scale_sigma, math.radians(course_sigma_deg), drift_sigma_mps, drift_sigma_mps]) ** 2)
+    R_s = np.asarray(T_odom_source, dtype=float)[:3, :3]
+    C = np.zeros((6, 6))
+    C[:3, :3] = R_s.T @ J @ Sb @ J.T @ R_s
+    return C

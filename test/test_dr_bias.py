@@ -1,0 +1,131 @@
+"""The DR bias in the pose graph (backend/dr_bias.py): exact Jacobians against finite differences, the closed-form
+relative covariance against the graph's marginals, and a lawn-mower survey whose DR has a known scale factor,
+course bias and drift: closures at the crossings recover them and correct the whole mission."""
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+
+from bathy_lc_ros import geometry as geo
+from bathy_lc_ros.backend import PoseGraph
+from bathy_lc_ros.backend.dr_bias import (bias_key, bias_relative_covariance, corrected_increment,
+                                          dr_bias_factor, increment_error)
+from bathy_lc_ros.config.backend import BackendConfig
+from bathy_lc_ros.types import LoopClosure
+
+NS = 1_000_000_000
+
+
+def test_factor_jacobians_match_finite_differences():
+    rng = np.random.default_rng(3)
+
+    def pose():
+        return geo.make_T(gtsam.Rot3.RzRyRx(*rng.normal(0.0, [0.02, 0.02, 1.0])).matrix(), rng.normal(0.0, 50.0, 3))
+
+    T_i, T_j = pose(), pose()
+    Z = geo.inv(T_i) @ T_j @ geo.make_T(geo.rot_z(0.01), [0.3, -0.2, 0.1])
+    bias = np.array([0.01, 0.02, 0.03, -0.02])
+    ki, kj, kb = gtsam.symbol("x", 1), gtsam.symbol("x", 2), bias_key(0)
+    f = dr_bias_factor(ki, kj, kb, Z, 0.7, 120.0, gtsam.noiseModel.Unit.Create(6))
+    v = gtsam.Values()
+    v.insert(ki, gtsam.Pose3(T_i))
+    v.insert(kj, gtsam.Pose3(T_j))
+    v.insert(kb, bias)
+    A, _ = f.linearize(v).jacobian()
+    e0 = f.unwhitenedError(v)
+    # the reference twin: the same error from the corrected increment, plain gtsam
+    np.testing.assert_allclose(e0, increment_error(corrected_increment(Z, 0.7, 120.0, bias)[0], T_i, T_j))
+    cols, eps = [], 1e-6
+    for k, dim in ((ki, 6), (kj, 6), (kb, 4)):
+        for a in range(dim):
+            w = gtsam.Values(v)
+            d = np.zeros(dim)
+            d[a] = eps
+            w.update(k, v.atPose3(k).retract(d) if dim == 6 else v.atVector(k) + d)
+            cols.append((f.unwhitenedError(w) - e0) / eps)
+    np.testing.assert_allclose(A, np.array(cols).T, atol=2e-4 * np.abs(A).max())
+
+
+def test_corrected_increment_inverts_the_dr_error_model():
+    # the true displacement d over dt, heading psi: DR measures (1 + s) Rz(b) d + c dt (world), in its own frame
+    s, b, c, psi, dt = 0.004, math.radians(0.7), np.array([0.01, -0.005]), 0.6, 300.0
+    d_true = np.array([400.0, 250.0])
+    cb, sb = math.cos(b), math.sin(b)
+    d_dr = (1 + s) * np.array([cb * d_true[0] - sb * d_true[1], sb * d_true[0] + cb * d_true[1]]) + c * dt
+    R = geo.rot_z(psi)
+    Z = geo.make_T(np.eye(3), R.T @ np.r_[d_dr, 0.0])
+    Zc, _ = corrected_increment(Z, psi, dt, [s, b, *c])
+    np.testing.assert_allclose(R @ Zc[:3, 3], np.r_[d_true, 0.0], atol=1e-9)
+
+
+def _lawnmower(scale, course_deg, drift, speed=2.0, step=50.0):
+    """4 lines of 1 km along y (100 m apart), then one line back along x across all of them; submaps every 50 m.
+    DR: the true increments with the bias applied (no noise)."""
+    pts = [np.array([100.0 * i, y]) for i in range(4) for y in (np.arange(0, 1001, step) if i % 2 == 0
+                                                                 else np.arange(1000, -1, -step))]
+    pts += [np.array([x, 500.0]) for x in np.arange(300.0, -1, -step)]
+    P = np.array(pts)
+    heading = np.r_[np.arctan2(*np.diff(P, axis=0).T[::-1]), 0.0]
+    heading[-1] = heading[-2]
+    seg = np.r_[0.0, np.linalg.norm(np.diff(P, axis=0), axis=1)]
+    t = np.cumsum(seg) / speed
+    b = math.radians(course_deg)
+    Rb = np.array([[math.cos(b), -math.sin(b)], [math.sin(b), math.cos(b)]])
+    D = np.vstack([P[0], P[0] + np.cumsum([(1 + scale) * Rb @ (P[k] - P[k - 1]) + np.asarray(drift) * (t[k] - t[k - 1])
+                                           for k in range(1, len(P))], axis=0)])
+    gt = [geo.make_T(geo.rot_z(h), [*p, -50.0]) for h, p in zip(heading, P)]
+    dr = [geo.make_T(geo.rot_z(h), [*p, -50.0]) for h, p in zip(heading, D)]
+    return gt, dr, t, np.cumsum(seg)
+
+
+def _run(cfg, gt, dr, t, travel):
+    pg = PoseGraph(cfg)
+    cross = range(len(gt) - 7, len(gt))
+    cov = np.diag([0.05 ** 2] * 3 + [math.radians(0.05) ** 2] * 3)
+    for k in range(len(gt)):
+        pg.add_submap(k, int(t[k] * NS), dr[k], travelled_m=float(travel[k]))
+        if k in cross:  # closures onto the line submaps within 30 m (true relative poses)
+            for j in range(len(gt) - 7):
+                if np.linalg.norm(gt[j][:2, 3] - gt[k][:2, 3]) < 30.0:
+                    pg.add_loop_closure(LoopClosure(k, j, int(t[k] * NS), int(t[j] * NS), geo.inv(gt[j]) @ gt[k],
+                                                    cov, 100, 0.0, 0.0))
+    P = pg.optimized_poses()
+    err = [np.linalg.norm(P[k][:2, 3] - gt[k][:2, 3]) for k in range(len(gt))]
+    return float(np.sqrt(np.mean(np.square(err)))), pg
+
+
+def test_bias_from_crossing_closures_corrects_the_whole_mission():
+    """A constant DR drift (10, -7) mm/s over the 38 min mission: 4 closures where the last line crosses the others
+    estimate it, and the correction reaches every submap (the random-walk graph only bends the chain between the
+    closures' ends). A scale factor or course bias alone is a similarity about the start, which closures at one
+    place cannot see: not asserted here."""
+    gt, dr, t, travel = _lawnmower(scale=0.0, course_deg=0.0, drift=(0.010, -0.007))
+    ate_dr = float(np.sqrt(np.mean([np.linalg.norm(a[:2, 3] - b[:2, 3]) ** 2 for a, b in zip(dr, gt)])))
+    ate_walk, _ = _run(BackendConfig(dr_bias=False), gt, dr, t, travel)
+    ate_bias, pg = _run(BackendConfig(), gt, dr, t, travel)
+    print(f"ATE DR {ate_dr:.2f} m, random-walk graph {ate_walk:.2f} m, with the DR bias {ate_bias:.2f} m")
+    assert pg.stats["closures_accepted"] == 4
+    assert ate_dr > 10.0 and ate_walk > 0.1 * ate_dr
+    assert ate_bias < 0.05 * ate_dr and ate_bias < 0.3 * ate_walk
+    est = pg.dr_bias()
+    np.testing.assert_allclose(est.drift_mps, [0.010, -0.007], rtol=0.3)
+    assert abs(est.scale) < 1e-3 and abs(math.degrees(est.course_rad)) < 0.05
+    assert PoseGraph(BackendConfig(dr_bias=False)).dr_bias() is None
+
+
+def test_bias_relative_covariance_matches_the_graph_marginals():
+    cfg = BackendConfig()
+    pg = PoseGraph(cfg)
+    T = [geo.make_T(geo.rot_z(0.4), [0.0, 0.0, 0.0]), geo.make_T(geo.rot_z(0.4), [300.0, 200.0, 0.0])]
+    for k in range(2):
+        pg.add_submap(k, k * 100 * NS, T[k], travelled_m=360.6 * k)
+    walk = PoseGraph(BackendConfig(dr_bias=False))
+    for k in range(2):
+        walk.add_submap(k, k * 100 * NS, T[k], travelled_m=360.6 * k)
+    C = bias_relative_covariance(T[0], T[1], 100.0, cfg.dr_bias_scale_sigma, cfg.dr_bias_course_sigma_deg,
+                                 cfg.dr_bias_drift_sigma_mps)
+    # submap 0 is held by a tight prior: the marginal of 1 is its relative pose's covariance
+    np.testing.assert_allclose(pg.marginal_covariance(1)[:3, :3], walk.marginal_covariance(1)[:3, :3] + C[:3, :3],
+                               rtol=1e-3, atol=1e-6)
