@@ -39,8 +39,10 @@ class BackendConfig:
                           "factors only.")
     dr_bias_scale_sigma: float = param(0.01, min=1e-6, max=0.5, help="DR bias prior: DVL scale factor sigma "
                                        "(0.01 = 1 %; DVL scale errors are typically 0.1-1 %).")
-    dr_bias_course_sigma_deg: float = param(1.0, min=1e-4, max=30.0, help="DR bias prior: course bias sigma, deg.")
-    dr_bias_drift_sigma_mps: float = param(0.02, min=1e-6, max=2.0, help="DR bias prior: constant position drift "
+    dr_bias_course_sigma_deg: float = param(1.0, min=1e-4, max=30.0, help="DR bias prior: course bias sigma, deg "
+                                            "(looser priors let a closure 20 m off between distant submaps into the "
+                                            "graph, test/test_backend.py).")
+    dr_bias_drift_sigma_mps: float = param(0.01, min=1e-6, max=2.0, help="DR bias prior: constant position drift "
                                            "sigma per horizontal axis, m/s.")
 
     pcm: bool = param(True, help="Pairwise consistency maximisation: only the largest set of mutually consistent "
