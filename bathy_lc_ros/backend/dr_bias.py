@@ -64,25 +64,36 @@ def increment_error(Zc: np.ndarray, T_i: np.ndarray, T_j: np.ndarray) -> np.ndar
 
 def dr_bias_factor(key_i: int, key_j: int, key_b: int, Z: np.ndarray, yaw_i: float, dt_s: float,
                    noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
-    """Between-factor of a DR increment whose measurement depends on the mission's bias (exact Jacobians)."""
-    Z = np.array(Z, dtype=float)
+    """Between-factor of a DR increment whose measurement depends on the mission's bias (exact Jacobians).
+    The corrected increment is :func:`corrected_increment` in scalar arithmetic (it runs at every relinearisation;
+    the test compares the two)."""
+    Zc = np.array(Z, dtype=float)
+    R_T = Zc[:3, :3].T.copy()
+    t0, t1 = float(Zc[0, 3]), float(Zc[1, 3])
+    cy, sy = math.cos(yaw_i) * dt_s, math.sin(yaw_i) * dt_s
+    Ad = np.zeros((6, 4))  # d xi / d bias: [0; R^T J], J's x-y rows filled below
 
     def error(this, values: gtsam.Values, H) -> np.ndarray:
         X_i, X_j = values.atPose3(key_i), values.atPose3(key_j)
-        Zc, J = corrected_increment(Z, yaw_i, dt_s, values.atVector(key_b))
+        s, b, c0, c1 = values.atVector(key_b)
+        k = 1.0 / (1.0 + s)
+        u0, u1 = t0 - (cy * c0 + sy * c1), t1 - (-sy * c0 + cy * c1)  # t - Rz(-yaw) c dt
+        cb, sb = math.cos(b), math.sin(b)
+        x, y = k * (cb * u0 + sb * u1), k * (-sb * u0 + cb * u1)  # Rz(-b) u / (1 + s)
+        Zc[0, 3], Zc[1, 3] = x, y
         Zp = gtsam.Pose3(Zc)
         Hi, Hj = np.zeros((6, 6), order="F"), np.zeros((6, 6), order="F")
-        B = X_i.between(X_j, Hi, Hj)
-        E = Zp.between(B)
+        E = Zp.between(X_i.between(X_j, Hi, Hj))
         Hlog = np.zeros((6, 6), order="F")
         e = gtsam.Pose3.Logmap(E, Hlog)
         if H is not None:
             H[0] = Hlog @ Hi
             H[1] = Hlog @ Hj
-            # Zc(bias + d) = Zc Exp([0; Rz^T J d]) -> E = Exp(-[0; Rz^T J d]) E
-            dxi = np.zeros((6, 4))
-            dxi[3:] = Zc[:3, :3].T @ J
-            H[2] = -Hlog @ E.inverse().AdjointMap() @ dxi
+            ca, sa = math.cos(b + yaw_i) * dt_s * k, math.sin(b + yaw_i) * dt_s * k
+            J = np.array([[-k * x, y, -ca, -sa], [-k * y, -x, sa, -ca]])  # d (x, y) / d (s, b, cx, cy)
+            Ad[3:] = R_T[:, :2] @ J
+            # Zc(bias + d) = Zc Exp([0; R^T J d]) -> E = Exp(-[0; R^T J d]) E
+            H[2] = -Hlog @ E.inverse().AdjointMap() @ Ad
         return e
 
     return gtsam.CustomFactor(noise, [key_i, key_j, key_b], error)

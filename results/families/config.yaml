@@ -6,6 +6,7 @@ pipeline:
     tf_static: /tf_static
     submaps: /submaps
     loop_closures: /loop_closures
+    submap_features: /submaps/features
     path: /slam/path
     submap_poses: /slam/submap_poses
     diagnostics: /diagnostics
@@ -115,6 +116,7 @@ pipeline:
       inflate_sigma_m: 100.0
       weak_sigma_scale: 2.5
       inflate_below_slope: 0.015
+      weak_ramp_slope: 0.05
       max_horizontal_sigma_m: 1.5
       max_yaw_sigma_deg: 1.5
       distortion_length_m: 100.0
@@ -135,6 +137,10 @@ pipeline:
     iterations_per_closure: 20
     min_closure_sigma_trans_m: 0.01
     min_closure_sigma_rot_deg: 0.01
+    dr_bias: true
+    dr_bias_scale_sigma: 0.01
+    dr_bias_course_sigma_deg: 1.0
+    dr_bias_drift_sigma_mps: 0.01
     pcm: true
     pcm_level: 0.999
     gate: true
@@ -150,6 +156,16 @@ pipeline:
     cloud_period_s: 5.0
     line_width_m: 1.0
     labels: true
+  prior_map:
+    bags: []
+    offset_m: 20.0
+    poses: joint
+    yaw_sigma_deg: 1.0
+    depth_sigma_m: 1.0
+    pose_sigma_m: 0.05
+    pose_sigma_deg: 0.05
+    max_sigma_m: 0.7
+    anchor_closures: 2
 overlap:
   distance_m: 2.0
   cell_m: 5.0
