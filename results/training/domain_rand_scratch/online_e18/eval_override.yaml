@@ -1,0 +1,3 @@
+pipeline:
+  embedding:
+    weights: /tmp/p/wts/scratch_e18.safetensors
