@@ -109,6 +109,23 @@ def test_low_relief_keeps_its_scaled_data_covariance_and_relief_free_seabed_stay
     assert flat.effective_slopes[2] < 0.015 and flat.horizontal_sigmas_m[0] > 50.0
 
 
+def test_weak_ramp_scales_the_covariance_smoothly_above_the_threshold():
+    """Between min_effective_slope and weak_ramp_slope the scale falls log-linearly from weak_sigma_scale to 1:
+    at the geometric middle of the two the covariance is weak_sigma_scale (sigma) times the plain one; at or above
+    weak_ramp_slope it is the plain one."""
+    rng = np.random.default_rng(5)
+    S, B = build_surface(cloud(LOW, rng)), cloud(LOW, rng)
+    plain = constraint_information(S, B, np.eye(4), min_effective_slope=0.0)
+    s0 = float(plain.effective_slopes[0])
+    kw = dict(min_effective_slope=s0 / 2.0, weak_sigma_scale=2.5, inflate_below_slope=0.0)
+    mid = constraint_information(S, B, np.eye(4), weak_ramp_slope=2.0 * s0, **kw)  # s0 halfway in log
+    np.testing.assert_allclose(mid.covariance, 2.5 * plain.covariance, rtol=1e-9, atol=1e-12)  # sigma x sqrt(2.5)
+    above = constraint_information(S, B, np.eye(4), weak_ramp_slope=0.9 * s0, **kw)
+    np.testing.assert_allclose(above.covariance, plain.covariance, rtol=1e-9, atol=1e-12)
+    off = constraint_information(S, B, np.eye(4), weak_ramp_slope=0.0, **kw)
+    np.testing.assert_allclose(off.covariance, plain.covariance, rtol=1e-9, atol=1e-12)
+
+
 def test_landscape_finds_the_wavelength_alternatives_of_periodic_seabed():
     rng = np.random.default_rng(4)
     T_s = geo.make_T(t=[30.0, 20.0, 0.0])
