@@ -10,7 +10,7 @@ import numpy as np
 
 from bathy_lc_ros import geometry as geo
 from bathy_lc_ros.backend import PoseGraph
-from bathy_lc_ros.backend.dr_bias import (bias_key, bias_relative_covariance, corrected_increment,
+from bathy_lc_ros.backend.dr_bias import (bias_key, bias_relative_covariance, bias_sigmas, corrected_increment,
                                           dr_bias_factor, increment_error)
 from bathy_lc_ros.config.backend import BackendConfig
 from bathy_lc_ros.types import LoopClosure
@@ -127,8 +127,8 @@ def test_bias_relative_covariance_matches_the_graph_marginals():
     walk = PoseGraph(BackendConfig(dr_bias=False))
     for k in range(2):
         walk.add_submap(k, k * 100 * NS, T[k], travelled_m=360.6 * k)
-    C = bias_relative_covariance(T[0], T[1], 100.0, cfg.dr_bias_scale_sigma, cfg.dr_bias_course_sigma_deg,
-                                 cfg.dr_bias_drift_sigma_mps)
+    C = bias_relative_covariance(T[0], T[1], 100.0, bias_sigmas(cfg.dr_bias_scale_sigma, cfg.dr_bias_course_sigma_deg,
+                                                               cfg.dr_bias_drift_sigma_mps))
     # submap 0 is held by a tight prior: the marginal of 1 is its relative pose's covariance
     np.testing.assert_allclose(pg.marginal_covariance(1)[:3, :3], walk.marginal_covariance(1)[:3, :3] + C[:3, :3],
                                rtol=1e-3, atol=1e-6)

@@ -219,12 +219,10 @@ class ClosureSelection:
         J = np.hstack([-geo.adjoint(geo.inv(R)), np.eye(6)])  # (X_t e^dt)^-1 X_s e^ds = R e^(ds - Ad(R^-1) dt)
         cov_rel = J @ P @ J.T
         dr = self._track.relative_covariance(tgt, src)
-        c = self.config
-        if c.dr_bias:  # what the graph knows of this relative pose without closures includes the bias prior
+        if self.config.dr_bias:  # what the graph knows of this relative pose without closures includes the bias prior
             nt, ns = self._nodes[self._index[tgt]], self._nodes[self._index[src]]
             dr = dr + bias_relative_covariance(nt.T_odom_submap, ns.T_odom_submap, (ns.stamp_ns - nt.stamp_ns) * 1e-9,
-                                               c.dr_bias_scale_sigma, c.dr_bias_course_sigma_deg,
-                                               c.dr_bias_drift_sigma_mps)
+                                               self._bias_sigmas)
         ratio = self.config.gate_informed_ratio
         if ratio < 1.0 and np.trace(cov_rel[:3, :3]) > ratio * np.trace(dr[:3, :3]):
             return None

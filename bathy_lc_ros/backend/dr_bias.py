@@ -99,10 +99,13 @@ def dr_bias_factor(key_i: int, key_j: int, key_b: int, Z: np.ndarray, yaw_i: flo
     return gtsam.CustomFactor(noise, [key_i, key_j, key_b], error)
 
 
-def bias_prior(key_b: int, scale_sigma: float, course_sigma_deg: float, drift_sigma_mps: float
-               ) -> gtsam.PriorFactorVector:
-    sig = np.array([scale_sigma, math.radians(course_sigma_deg), drift_sigma_mps, drift_sigma_mps])
-    return gtsam.PriorFactorVector(key_b, np.zeros(4), gtsam.noiseModel.Diagonal.Sigmas(sig))
+def bias_sigmas(scale_sigma: float, course_sigma_deg: float, drift_sigma_mps: float) -> np.ndarray:
+    """(4,) prior sigmas of (s, b rad, cx, cy)."""
+    return np.array([scale_sigma, math.radians(course_sigma_deg), drift_sigma_mps, drift_sigma_mps])
+
+
+def bias_prior(key_b: int, sigmas: np.ndarray) -> gtsam.PriorFactorVector:
+    return gtsam.PriorFactorVector(key_b, np.zeros(4), gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, float)))
 
 
 def read_bias(values: gtsam.Values, key_b: int) -> DrBias | None:
@@ -112,8 +115,8 @@ def read_bias(values: gtsam.Values, key_b: int) -> DrBias | None:
     return DrBias(float(v[0]), float(v[1]), (float(v[2]), float(v[3])))
 
 
-def bias_relative_covariance(T_odom_target: np.ndarray, T_odom_source: np.ndarray, dt_s: float, scale_sigma: float,
-                             course_sigma_deg: float, drift_sigma_mps: float) -> np.ndarray:
+def bias_relative_covariance(T_odom_target: np.ndarray, T_odom_source: np.ndarray, dt_s: float,
+                             sigmas: np.ndarray) -> np.ndarray:
     """(6, 6) covariance that the bias prior alone gives the relative pose T_target^-1 T_source (right perturbation,
     source frame): the DR displacement d between them and the time dt between them, first order,
     d_true = d - s d - b (z x d) - c dt."""
@@ -122,7 +125,7 @@ def bias_relative_covariance(T_odom_target: np.ndarray, T_odom_source: np.ndarra
     J[:2, 0] = -d
     J[:2, 1] = -_S @ d
     J[:2, 2:] = -abs(float(dt_s)) * np.eye(2)
-    Sb = np.diag(np.array([scale_sigma, math.radians(course_sigma_deg), drift_sigma_mps, drift_sigma_mps]) ** 2)
+    Sb = np.diag(np.asarray(sigmas, dtype=float) ** 2)
     R_s = np.asarray(T_odom_source, dtype=float)[:3, :3]
     C = np.zeros((6, 6))
     C[:3, :3] = R_s.T @ J @ Sb @ J.T @ R_s

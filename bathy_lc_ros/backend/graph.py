@@ -20,7 +20,7 @@ from ..types import Trajectory
 from .closures import ClosureChanges, ClosureSelection, _Closure
 from .convert import _PERM, check_T, from_gtsam_cov
 from .convert import key as _key, pose3 as _pose3
-from .dr_bias import bias_key, bias_prior, dr_bias_factor, read_bias
+from .dr_bias import bias_key, bias_prior, bias_sigmas, dr_bias_factor, read_bias
 from .pcm import ConsistencyPool, Key
 
 log = logging.getLogger("bathy_lc_ros.backend")
@@ -66,6 +66,7 @@ class PoseGraph(ClosureSelection):
         self._first = 0  # position of this mission's first submap (prior-map submaps come first)
         self._offset_cov: np.ndarray | None = None  # the unknown odom -> prior-map offset (world frame)
         self._prior_missions = 0  # prior maps optimised jointly (each has its own DR bias)
+        self._bias_sigmas = bias_sigmas(c.dr_bias_scale_sigma, c.dr_bias_course_sigma_deg, c.dr_bias_drift_sigma_mps)
 
     # ------------------------------------------------------------------ factors in force
     @property
@@ -93,16 +94,15 @@ class PoseGraph(ClosureSelection):
         sig = np.sqrt(np.diag(self.drift.segment_covariance(distance_m)))
         return gtsam.noiseModel.Diagonal.Sigmas(sig[_PERM])  # gtsam order
 
-    def _dr_factors(self, prev: _SubmapNode | None, node: _SubmapNode, mission: int,
-                    values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
-        """The DR factor from ``prev`` to ``node`` (a mission's first node: its bias variable and prior instead)."""
-        g = gtsam.NonlinearFactorGraph()
+    def _add_bias(self, mission: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+        """A mission's DR bias variable and its prior (nothing when ``dr_bias`` is off)."""
+        if self.config.dr_bias:
+            values.insert(bias_key(mission), np.zeros(4))
+            graph.add(bias_prior(bias_key(mission), self._bias_sigmas))
+
+    def _dr_factor(self, prev: _SubmapNode, node: _SubmapNode, mission: int) -> gtsam.NonlinearFactor:
+        """The DR factor from ``prev`` to ``node``: through the mission's bias, or a plain random-walk between."""
         c, kb = self.config, bias_key(mission)
-        if prev is None:
-            if c.dr_bias:
-                values.insert(kb, np.zeros(4))
-                g.add(bias_prior(kb, c.dr_bias_scale_sigma, c.dr_bias_course_sigma_deg, c.dr_bias_drift_sigma_mps))
-            return g
         Z = geo.inv(prev.T_odom_submap) @ node.T_odom_submap
         if node.travelled_m is not None and prev.travelled_m is not None:
             dist = max(node.travelled_m - prev.travelled_m, 0.0)
@@ -111,11 +111,9 @@ class PoseGraph(ClosureSelection):
         noise = self._dr_noise(dist)
         if c.dr_bias:
             yaw = float(np.arctan2(prev.T_odom_submap[1, 0], prev.T_odom_submap[0, 0]))
-            g.add(dr_bias_factor(_key(prev.id), _key(node.id), kb, Z, yaw, (node.stamp_ns - prev.stamp_ns) * 1e-9,
-                                 noise))
-        else:
-            g.add(gtsam.BetweenFactorPose3(_key(prev.id), _key(node.id), _pose3(Z), noise))
-        return g
+            return dr_bias_factor(_key(prev.id), _key(node.id), kb, Z, yaw, (node.stamp_ns - prev.stamp_ns) * 1e-9,
+                                  noise)
+        return gtsam.BetweenFactorPose3(_key(prev.id), _key(node.id), _pose3(Z), noise)
 
     def dr_bias(self, mission: int = 0):
         """The estimated DR bias (``DrBias``: scale, course, drift) of this mission (0) or a joint prior map
@@ -163,9 +161,10 @@ class PoseGraph(ClosureSelection):
                 if prev is None:  # as in its own run: its map coincides with its odom at the first submap
                     g.add(gtsam.PriorFactorPose3(_key(sid), _pose3(T), gtsam.noiseModel.Diagonal.Sigmas(sig)))
                     seg = offset_covariance(c) if first else None  # a second prior map: its own frame
+                    self._add_bias(self._prior_missions, g, vals)
                 else:
                     seg = None
-                g.push_back(self._dr_factors(prev, node, self._prior_missions, vals))
+                    g.add(self._dr_factor(prev, node, self._prior_missions))
             self._index[sid] = len(self._nodes)
             self._nodes.append(node)
             self._track_add(node, segment_cov=seg)
@@ -205,7 +204,7 @@ class PoseGraph(ClosureSelection):
                 sig = np.maximum(sig, np.sqrt(np.diag(self._offset_cov))[_PERM])
             new_graph.add(gtsam.PriorFactorPose3(_key(submap_id), _pose3(T_odom_submap),
                                                  gtsam.noiseModel.Diagonal.Sigmas(sig)))
-            new_graph.push_back(self._dr_factors(None, node, 0, new_values))
+            self._add_bias(0, new_graph, new_values)
             T_map_submap_init = T_odom_submap
         else:
             prev = self._nodes[-1]
@@ -216,7 +215,7 @@ class PoseGraph(ClosureSelection):
             if node.travelled_m is not None and prev.travelled_m is not None and node.travelled_m < prev.travelled_m:
                 raise ValueError(f"submap {submap_id}: travelled_m {node.travelled_m} decreases "
                                  f"(previous {prev.travelled_m})")
-            new_graph.push_back(self._dr_factors(prev, node, 0, new_values))
+            new_graph.add(self._dr_factor(prev, node, 0))
             T_map_prev = self._estimate.atPose3(_key(prev.id)).matrix()
             T_map_submap_init = T_map_prev @ T_prev_cur  # DR through the current correction
         new_values.insert(_key(submap_id), _pose3(T_map_submap_init))
