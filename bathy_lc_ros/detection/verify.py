@@ -161,7 +161,6 @@ class PairVerifier:
         before = fit_score(surface, Pfit, T_prior, v.fit_tau_m, v.fit_max_dist_m)
         if cc.require_improvement and before.overlap >= self._min_overlap and not best.fit.cost < before.cost:
             return Verdict("no_improvement", None, best, hyps, None, before.rms, best.fit.rms)
-        rc = cfg.registration
         T_pub, surf_pub, Pfit_pub, dist = T, surface, Pfit, None
         if v.distortion_refine:
             t0 = time.perf_counter()
@@ -173,17 +172,10 @@ class PairVerifier:
                 surf_pub = build_surface(undistort(surface.points, rf.shear, rf.stretch))
                 Pfit_pub = undistort(Pfit, rf.shear, rf.stretch)
             self._t("refine", t0)
-        info = constraint_information(surf_pub, Pfit_pub, T_pub, max_dist=v.fit_max_dist_m, tau=v.fit_tau_m,
-                                      scale=v.covariance_scale, min_effective_slope=v.min_effective_slope,
-                                      inflate_sigma_m=v.inflate_sigma_m, weak_sigma_scale=v.weak_sigma_scale,
-                                      inflate_below_slope=v.inflate_below_slope,
-                                      weak_ramp_slope=v.weak_ramp_slope, floor_trans_m=rc.cov_floor_trans_m,
-                                      floor_rot_deg=rc.cov_floor_rot_deg, model_error=self.model_error,
-                                      distortion_sigmas=dist, cluster_m=v.cluster_m)
+        info = self.information(surf_pub, Pfit_pub, T_pub, dist)
         if info is None:
             return Verdict("too_few_overlap_cells", None, best, hyps, None)
-        if (info.horizontal_sigmas_m[1] > v.max_horizontal_sigma_m
-                or math.degrees(math.sqrt(info.covariance[5, 5])) > v.max_yaw_sigma_deg):
+        if self.degenerate(info):
             return Verdict("degenerate", None, best, hyps, info, before.rms, best.fit.rms)
         if v.ambiguity:
             rival, land_ratio = self._rival(best, hyps, info, T_prior, C_dr, Ps, Pt, Pfit, surface)
@@ -202,6 +194,26 @@ class PairVerifier:
                          consistency_rms_before=c_before.rms, consistency_rms_after=c_after.rms,
                          T_target_source_coarse=coarse)
         return Verdict("closure", lc, best, hyps, info, before.rms, best.fit.rms, None, land_ratio)
+
+    def information(self, surface: Surface, Pfit: np.ndarray, T_target_source: np.ndarray,
+                    distortion_sigmas: tuple[float, float] | None = None) -> ConstraintInformation | None:
+        """The published covariance and degeneracy of a registration at ``T_target_source`` (None: too few
+        residuals); ``Pfit``: the source points fitted (every other one)."""
+        v, rc = self.cfg.verification, self.cfg.registration
+        return constraint_information(surface, Pfit, T_target_source, max_dist=v.fit_max_dist_m, tau=v.fit_tau_m,
+                                      scale=v.covariance_scale, min_effective_slope=v.min_effective_slope,
+                                      inflate_sigma_m=v.inflate_sigma_m, weak_sigma_scale=v.weak_sigma_scale,
+                                      inflate_below_slope=v.inflate_below_slope,
+                                      weak_ramp_slope=v.weak_ramp_slope, floor_trans_m=rc.cov_floor_trans_m,
+                                      floor_rot_deg=rc.cov_floor_rot_deg, model_error=self.model_error,
+                                      distortion_sigmas=distortion_sigmas, cluster_m=v.cluster_m)
+
+    def degenerate(self, info: ConstraintInformation) -> bool:
+        """Too weak to publish: a horizontal sigma above max_horizontal_sigma_m or a yaw sigma above
+        max_yaw_sigma_deg."""
+        v = self.cfg.verification
+        return bool(info.horizontal_sigmas_m[1] > v.max_horizontal_sigma_m
+                    or math.degrees(math.sqrt(info.covariance[5, 5])) > v.max_yaw_sigma_deg)
 
     def _distinct(self, best: Hypothesis, other: np.ndarray, info: ConstraintInformation) -> bool:
         T = best.reg.T_target_source

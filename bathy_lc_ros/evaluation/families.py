@@ -20,14 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-COLUMNS = ("seed", "submaps", "sources with overlap", "published (correct)", "kept (correct)", "gross kept",
-           "recall kept", "NEES mean / median", "ATE DR → corrected (m)", "worse than DR", "top rejections")
+COLUMNS = ("seed", "submaps", "sources with overlap", "registrable", "published (correct)", "kept (correct)",
+           "gross kept", "recall kept (of registrable)", "NEES mean / median", "ATE DR → corrected (m)", "worse than DR", "top rejections")
 
 
 def run_one(preset: str, seed: int, cfg, work: Path, progress: bool = False) -> dict:
     from ..sim.mission import simulate_mission, write_mission_bag
     from ..sim.presets import get_preset
     from .protocol_online import run_online_protocol
+    from .registrability import registrable_sources
 
     t0 = time.perf_counter()
     mission = simulate_mission(get_preset(preset), seed)
@@ -40,8 +41,13 @@ def run_one(preset: str, seed: int, cfg, work: Path, progress: bool = False) -> 
     kept = [e for e in r.closures if e.accepted_by_backend]
     ate_dr, ate_c = s["ate"]["dr"]["rms_m"], s["ate"]["corrected"]["rms_m"]
     rej = s["detector_stats"].get("rejected", {})
+    reg = registrable_sources(r.pipeline.submaps, r.gt, r.overlap, r.positive_sources,
+                              cfg.overlap.positive_min_fraction, cfg.pipeline.detection)
+    covered = {e.source_id for e in kept if e.correct}
     return {
         "preset": preset, "seed": seed, "submaps": s["submaps"], "sources_with_overlap": s["sources_with_true_overlap"],
+        "registrable": len(reg.sources),
+        "recall_registrable": len(covered & set(reg.sources)) / len(reg.sources) if reg.sources else float("nan"),
         "published": s["detector"]["closures"], "published_correct": s["detector"]["correct"],
         "kept": len(kept), "kept_correct": sum(e.correct for e in kept),
         "gross_published": s["gross_errors"], "gross_kept": s["gross_errors_kept"],
@@ -69,9 +75,9 @@ def family_table(runs: list[dict]) -> str:
                         if k != "not_best")
         nk = [x for x in r["nees_kept"] if np.isfinite(x)]
         lines.append("| " + " | ".join([
-            str(r["seed"]), str(r["submaps"]), str(r["sources_with_overlap"]),
+            str(r["seed"]), str(r["submaps"]), str(r["sources_with_overlap"]), str(r.get("registrable", "–")),
             f"{r['published']} ({r['published_correct']})", f"{r['kept']} ({r['kept_correct']})",
-            str(r["gross_kept"]), _fmt(r["recall_kept"]),
+            str(r["gross_kept"]), f"{_fmt(r['recall_kept'])} ({_fmt(r.get('recall_registrable'))})",
             f"{_fmt(float(np.mean(nk)) if nk else None, 1)} / {_fmt(float(np.median(nk)) if nk else None, 1)}",
             f"{_fmt(r['ate_dr_m'])} → {_fmt(r['ate_corrected_m'])}", "**yes**" if r["worse_than_dr"] else "no",
             top or "–"]) + " |")
@@ -94,7 +100,8 @@ def write_report(report: Path, runs: list[dict], cfg, meta: dict) -> None:
            "Columns: *published* = closures the detector put on `/loop_closures`; *kept* = in the back-end's graph at "
            "the end; *(correct)* = within 2 m / 2 deg of the truth; *gross* = more than 5 m or 5 deg off; "
            "*recall kept* = share of the source submaps that truly overlap an earlier pass and got a correct kept "
-           "closure; NEES over the kept closures (a consistent 6-DoF covariance averages 6); ATE over the whole DR "
+           "closure (in brackets: of the *registrable* ones, those the seabed constrains at the true pose well enough to pass "
+           "the verifier's degeneracy test, evaluation/registrability.py: the ceiling of any method); NEES over the kept closures (a consistent 6-DoF covariance averages 6); ATE over the whole DR "
            "and corrected trajectories.", ""]
     for preset in dict.fromkeys(r["preset"] for r in runs):
         rs = [r for r in runs if r["preset"] == preset]
