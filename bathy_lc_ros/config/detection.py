@@ -162,10 +162,20 @@ class VerificationConfig:
                                    "threshold. Measured (SIMULATION, low-relief repeat survey): 3 closures at "
                                    "slopes 0.035-0.036 had yaw errors of 1.0-1.5 deg at 2-3 sigma of their "
                                    "unscaled covariance; 0 = off")
-    max_horizontal_sigma_m: float = param(1.5, min=0.01, help="degenerate: a horizontal direction of the "
+    max_horizontal_sigma_m: float = param(2.5, min=0.01, help="degenerate: a horizontal direction of the "
                                           "published covariance (at the source submap origin) is less certain "
                                           "than this (flat seabed, along a crest or a trench, a small overlap far "
-                                          "from the origin)")
+                                          "from the origin). Measured (SIMULATION, families seeds 0-2): the low-"
+                                          "relief published sigmas sit at 1.3-2.4 m at the true pose (the weak-relief "
+                                          "scale on the model error), so 1.5 m rejected most of them (recall 0.53-"
+                                          "0.66); at 2.5 m their errors stay within 1.7 sigma (NEES <= 3)")
+    weak_closure_sigma_m: float = param(1.5, min=0.01, help="a closure whose horizontal sigma exceeds this is weak: "
+                                        "it must also be unique by weak_landscape_ratio")
+    weak_landscape_ratio: float = param(2.0, min=0.0, help="a weak closure is ambiguous unless every distinct, "
+                                        "DR-plausible minimum of the terrain-correlation landscape costs at least "
+                                        "this times its pose's (none searched: DR pins it). Measured (SIMULATION, "
+                                        "sand waves seeds 1-2): the two weak closures half a crest spacing off "
+                                        "(9 m, 12 m) had ratios 1.22 / 1.54; low-relief ones mostly > 2")
     max_yaw_sigma_deg: float = param(1.5, min=0.01, help="degenerate: the published yaw is less certain than this")
     distortion_length_m: float = param(100.0, min=0.0, help="model error of a rigid fit: DR drift over this "
                                        "length distorts each submap (about the submap radius)")

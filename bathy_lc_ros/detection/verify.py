@@ -6,7 +6,9 @@ and pass the DR-uncertainty gate; it must then
 1. fit better than DR does (``no_improvement``) over enough overlap (``too_few_overlap_cells``);
 2. constrain at least one horizontal direction (``degenerate``); weak directions get an inflated covariance;
 3. have no distinct alternative that fits nearly as well (``ambiguous``): the other hypotheses, plus GICP from
-   the minima of the terrain-correlation landscape (periodic seabed: one wavelength away; along a crest).
+   the minima of the terrain-correlation landscape (periodic seabed: one wavelength away; along a crest); a
+   weak closure (horizontal sigma above ``weak_closure_sigma_m``) must beat every such minimum by
+   ``weak_landscape_ratio``.
 Everything is in submap frames: ``T_target_source`` maps source points into the target frame.
 """
 from __future__ import annotations
@@ -179,7 +181,9 @@ class PairVerifier:
             return Verdict("degenerate", None, best, hyps, info, before.rms, best.fit.rms)
         if v.ambiguity:
             rival, land_ratio = self._rival(best, hyps, info, T_prior, C_dr, Ps, Pt, Pfit, surface)
-            if rival is not None or land_ratio <= v.landscape_ambiguity_ratio:
+            weak = info.horizontal_sigmas_m[1] > v.weak_closure_sigma_m
+            if rival is not None or land_ratio <= v.landscape_ambiguity_ratio or (
+                    weak and land_ratio < v.weak_landscape_ratio):  # nan (not searched) passes
                 return Verdict("ambiguous", None, best, hyps, info, before.rms, best.fit.rms, rival, land_ratio)
         else:
             land_ratio = float("nan")

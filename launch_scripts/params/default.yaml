@@ -120,7 +120,9 @@
         weak_sigma_scale: 2.5
         inflate_below_slope: 0.015
         weak_ramp_slope: 0.05
-        max_horizontal_sigma_m: 1.5
+        max_horizontal_sigma_m: 2.5
+        weak_closure_sigma_m: 1.5
+        weak_landscape_ratio: 2.0
         max_yaw_sigma_deg: 1.5
         distortion_length_m: 100.0
         distortion_factor: 0.5
