@@ -20,23 +20,30 @@ from pathlib import Path
 
 import numpy as np
 
-COLUMNS = ("seed", "submaps", "sources with overlap", "registrable", "published (correct)", "kept (correct)",
+COLUMNS = ("method", "seed", "submaps", "sources with overlap", "registrable", "published (correct)", "kept (correct)",
            "gross kept", "recall kept (of registrable)", "NEES mean / median", "ATE DR → corrected (m)", "worse than DR", "top rejections")
 
 
-def run_one(preset: str, seed: int, cfg, work: Path, progress: bool = False) -> dict:
+def simulate_one(preset: str, seed: int, work: Path) -> tuple[Path, dict, float]:
+    """→ (bag, mission metadata (revisit, dr_drift), seconds)."""
     from ..sim.mission import simulate_mission, write_mission_bag
     from ..sim.presets import get_preset
-    from .protocol_online import run_online_protocol
-    from .registrability import registrable_sources
 
     t0 = time.perf_counter()
     mission = simulate_mission(get_preset(preset), seed)
     bag = write_mission_bag(mission, work / f"{preset}_{seed}", figure=False)
-    meta = {k: mission.metadata.get(k) for k in ("revisit", "dr_drift")}
-    del mission
-    t1 = time.perf_counter()
-    r = run_online_protocol(bag, cfg, None, progress)
+    return bag, {k: mission.metadata.get(k) for k in ("revisit", "dr_drift")}, time.perf_counter() - t0
+
+
+def run_one(preset: str, seed: int, cfg, work: Path, progress: bool = False, method: str = "ours",
+            simulated: tuple[Path, dict, float] | None = None) -> dict:
+    """One (preset, seed) through ``method``'s pipeline (evaluation/protocol_online.py), scored; ``simulated``:
+    the bag of :func:`simulate_one` when it was already made (for several methods)."""
+    from .protocol_online import run_online_protocol
+    from .registrability import registrable_sources
+
+    bag, meta, sim_s = simulated or simulate_one(preset, seed, work)
+    r = run_online_protocol(bag, cfg, None, progress, method=method)
     s = r.summary
     kept = [e for e in r.closures if e.accepted_by_backend]
     ate_dr, ate_c = s["ate"]["dr"]["rms_m"], s["ate"]["corrected"]["rms_m"]
@@ -45,7 +52,7 @@ def run_one(preset: str, seed: int, cfg, work: Path, progress: bool = False) -> 
                               cfg.overlap.positive_min_fraction, cfg.pipeline.detection)
     covered = {e.source_id for e in kept if e.correct}
     return {
-        "preset": preset, "seed": seed, "submaps": s["submaps"], "sources_with_overlap": s["sources_with_true_overlap"],
+        "preset": preset, "seed": seed, "method": method, "submaps": s["submaps"], "sources_with_overlap": s["sources_with_true_overlap"],
         "registrable": len(reg.sources),
         "recall_registrable": len(covered & set(reg.sources)) / len(reg.sources) if reg.sources else float("nan"),
         "published": s["detector"]["closures"], "published_correct": s["detector"]["correct"],
@@ -60,7 +67,7 @@ def run_one(preset: str, seed: int, cfg, work: Path, progress: bool = False) -> 
         "errors_kept": [{"source": e.source_id, "target": e.target_id, "m": e.err_fine[0], "deg": e.err_fine[1],
                          "dr_m": e.err_dr[0], "correct": e.correct, "nees": e.nees} for e in kept],
         "dr_error_at_revisit_m": (meta.get("revisit") or {}).get("dr_offset_median_m"),
-        "simulate_s": t1 - t0, "pipeline_s": s["wall_time_s"], "mission_s": s["mission_duration_s"],
+        "simulate_s": sim_s, "pipeline_s": s["wall_time_s"], "mission_s": s["mission_duration_s"],
     }
 
 
@@ -75,7 +82,7 @@ def family_table(runs: list[dict]) -> str:
                         if k != "not_best")
         nk = [x for x in r["nees_kept"] if np.isfinite(x)]
         lines.append("| " + " | ".join([
-            str(r["seed"]), str(r["submaps"]), str(r["sources_with_overlap"]), str(r.get("registrable", "–")),
+            r.get("method", "ours"), str(r["seed"]), str(r["submaps"]), str(r["sources_with_overlap"]), str(r.get("registrable", "–")),
             f"{r['published']} ({r['published_correct']})", f"{r['kept']} ({r['kept_correct']})",
             str(r["gross_kept"]), f"{_fmt(r['recall_kept'])} ({_fmt(r.get('recall_registrable'))})",
             f"{_fmt(float(np.mean(nk)) if nk else None, 1)} / {_fmt(float(np.median(nk)) if nk else None, 1)}",
@@ -90,7 +97,8 @@ def write_report(report: Path, runs: list[dict], cfg, meta: dict) -> None:
     report.mkdir(parents=True, exist_ok=True)
     (report / "runs").mkdir(exist_ok=True)
     for r in runs:
-        (report / "runs" / f"{r['preset']}_{r['seed']}.json").write_text(json.dumps(r, indent=1, default=float))
+        tag = "" if r.get("method", "ours") == "ours" else f"_{r['method']}"
+        (report / "runs" / f"{r['preset']}_{r['seed']}{tag}.json").write_text(json.dumps(r, indent=1, default=float))
     dump_yaml(cfg, report / "config.yaml")
     (report / "results.json").write_text(json.dumps({"meta": meta, "runs": runs}, indent=1, default=float))
     out = ["# Hard seabed families (SIMULATION)", "",
@@ -117,12 +125,14 @@ def write_report(report: Path, runs: list[dict], cfg, meta: dict) -> None:
 def main(argv=None) -> int:
     import subprocess
 
-    from ..config.evaluation import load_evaluation_config
+    from ..config.evaluation import ONLINE_METHODS, load_evaluation_config
     from ..io.outputs import StagedOutput
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--presets", default="sandwaves,flat,trench,weak_nav")
     p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--methods", default="ours", help="online methods, comma-separated (ours, dr_gicp, pss), each "
+                   "on the same simulated missions")
     p.add_argument("--config", type=Path, help="EvaluationConfig YAML")
     p.add_argument("--report", type=Path, required=True)
     p.add_argument("--overwrite", action="store_true")
@@ -137,6 +147,10 @@ def main(argv=None) -> int:
     cfg = load_evaluation_config(a.config)
     presets = [s for s in a.presets.split(",") if s]
     seeds = [int(s) for s in a.seeds.split(",") if s]
+    methods = [m for m in a.methods.split(",") if m]
+    bad = [m for m in methods if m not in ONLINE_METHODS]
+    if bad or not methods:
+        p.error(f"--methods: {', '.join(bad) or 'none given'}: choose from {', '.join(ONLINE_METHODS)}")
     staged = StagedOutput(a.report, "families-report", overwrite=a.overwrite, create=True, flag="--report",
                           command="evaluation.families")
     t0, runs = time.perf_counter(), []
@@ -144,15 +158,19 @@ def main(argv=None) -> int:
         with tempfile.TemporaryDirectory(prefix="bathy_families_") as tmp:
             for preset in presets:
                 for seed in seeds:
-                    r = run_one(preset, seed, cfg, Path(tmp))
-                    runs.append(r)
-                    print(f"{preset} seed {seed}: kept {r['kept']} ({r['kept_correct']} correct, {r['gross_kept']} "
-                          f"gross), ATE {r['ate_dr_m']:.2f} -> {r['ate_corrected_m']:.2f} m, "
-                          f"{r['pipeline_s']:.0f} s", flush=True)
+                    sim = simulate_one(preset, seed, Path(tmp))
+                    for method in methods:
+                        r = run_one(preset, seed, cfg, Path(tmp), method=method, simulated=sim)
+                        runs.append(r)
+                        print(f"{preset} seed {seed} {method}: kept {r['kept']} ({r['kept_correct']} correct, "
+                              f"{r['gross_kept']} gross), ATE {r['ate_dr_m']:.2f} -> {r['ate_corrected_m']:.2f} m, "
+                              f"{r['pipeline_s']:.0f} s", flush=True)
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                                 cwd=Path(__file__).parent).stdout.strip()
         meta = {"command": "python -m bathy_lc_ros.evaluation.families --presets " + ",".join(presets)
-                + " --seeds " + ",".join(map(str, seeds)) + (f" --config {a.config}" if a.config else "")
+                + " --seeds " + ",".join(map(str, seeds))
+                + ("" if methods == ["ours"] else " --methods " + ",".join(methods))
+                + (f" --config {a.config}" if a.config else "")
                 + f" --report {a.report}",
                 "hardware": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores",
                 "date": time.strftime("%Y-%m-%d %H:%M"), "commit": commit, "wall_s": time.perf_counter() - t0}
