@@ -54,3 +54,13 @@ def test_a_source_counts_when_one_overlapping_target_is_registrable():
     first = registrable_sources(subs, gt, {(src, 0): 0.4, (src, 1): 0.6}, [src], 0.2, DetectionConfig(),
                                 max_targets=1)
     assert first.sources == []  # only the most-overlapping (flat) target tested
+
+
+def test_periodic_seabed_is_not_registrable_when_dr_cannot_pin_the_wavelength():
+    from test_detection_verify import EGG
+    from bathy_lc_ros.config.drift import DriftConfig
+    r = ceiling(EGG)  # the source travelled 3 km since the target: DR sigma > the 25 m wavelength
+    assert r.sources == [] and r.sigmas_m[1] < 1.5  # well constrained locally, but ambiguous
+    tight = DriftConfig(horizontal_fraction=0.001)  # 3 m: the neighbouring wavelengths are ruled out
+    subs, gt = mission([EGG])
+    assert registrable_sources(subs, gt, {(1, 0): 0.5}, [1], 0.2, DetectionConfig(), tight).sources == [1]

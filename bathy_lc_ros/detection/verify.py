@@ -181,9 +181,7 @@ class PairVerifier:
             return Verdict("degenerate", None, best, hyps, info, before.rms, best.fit.rms)
         if v.ambiguity:
             rival, land_ratio = self._rival(best, hyps, info, T_prior, C_dr, Ps, Pt, Pfit, surface)
-            weak = info.horizontal_sigmas_m[1] > v.weak_closure_sigma_m
-            if rival is not None or land_ratio <= v.landscape_ambiguity_ratio or (
-                    weak and land_ratio < v.weak_landscape_ratio):  # nan (not searched) passes
+            if self.ambiguous(info, rival, land_ratio):
                 return Verdict("ambiguous", None, best, hyps, info, before.rms, best.fit.rms, rival, land_ratio)
         else:
             land_ratio = float("nan")
@@ -219,15 +217,44 @@ class PairVerifier:
         return bool(info.horizontal_sigmas_m[1] > v.max_horizontal_sigma_m
                     or math.degrees(math.sqrt(info.covariance[5, 5])) > v.max_yaw_sigma_deg)
 
+    def ambiguous(self, info: ConstraintInformation, rival: Hypothesis | None, land_ratio: float) -> bool:
+        """A distinct alternative fits nearly as well, a landscape minimum is within landscape_ambiguity_ratio, or
+        the closure is weak and one is within weak_landscape_ratio (``land_ratio`` nan: not searched, passes)."""
+        v = self.cfg.verification
+        weak = info.horizontal_sigmas_m[1] > v.weak_closure_sigma_m
+        return bool(rival is not None or land_ratio <= v.landscape_ambiguity_ratio
+                    or (weak and land_ratio < v.weak_landscape_ratio))
+
+    def ambiguity_at(self, s: Submap, t: Submap, T_target_source: np.ndarray, info: ConstraintInformation,
+                     C_dr: np.ndarray, surface: Surface) -> bool:
+        """Would a closure at ``T_target_source`` (e.g. the true pose) be ambiguous? The landscape part of the
+        ambiguity test without a front-end's hypotheses and without refining the landscape minima by GICP
+        (cheaper, and a little more lenient: evaluation/registrability.py)."""
+        v = self.cfg.verification
+        if not v.ambiguity:
+            return False
+        Ps, Pt = np.asarray(s.points, dtype=float), np.asarray(t.points, dtype=float)
+        Pfit = Ps[::2]
+        self._pair, self._min_overlap = None, max(int(v.min_overlap_fraction * len(Pfit)), 12)
+        T_prior = inv(t.T_odom_submap) @ s.T_odom_submap
+        T = np.asarray(T_target_source, dtype=float)
+        fit = fit_score(surface, Pfit, T, v.fit_tau_m, v.fit_max_dist_m)
+        reg = Registration(T, True, 1.0, fit.rms, fit.overlap, 0, np.eye(6), np.eye(6))
+        best = Hypothesis("given", T, reg, fit, mahalanobis2(se3_delta(T_prior, T), C_dr))
+        _rival, land_ratio = self._rival(best, [best], info, T_prior, C_dr, Ps, Pt, Pfit, surface, refine=False)
+        return self.ambiguous(info, None, land_ratio)
+
     def _distinct(self, best: Hypothesis, other: np.ndarray, info: ConstraintInformation) -> bool:
         T = best.reg.T_target_source
         far = np.linalg.norm(other[:3, 3] - T[:3, 3]) >= self.cfg.verification.ambiguity_min_separation_m \
             or rotation_angle_deg(other, T) >= 2.0
         return far and mahalanobis2(se3_delta(T, other), info.covariance) > self.gate
 
-    def _rival(self, best, hyps, info, T_prior, C_dr, Ps, Pt, Pfit, surface) -> tuple[Hypothesis | None, float]:
+    def _rival(self, best, hyps, info, T_prior, C_dr, Ps, Pt, Pfit, surface, refine: bool = True
+               ) -> tuple[Hypothesis | None, float]:
         """The best distinct, DR-plausible alternative fitting within ambiguity_cost_ratio of ``best`` (None if
-        none), and the landscape's best such minimum relative to the cost at ``best`` (nan: none searched)."""
+        none), and the landscape's best such minimum relative to the cost at ``best`` (nan: none searched);
+        ``refine``: GICP from those minima too."""
         v = self.cfg.verification
         limit = best.fit.cost * v.ambiguity_cost_ratio
         min_overlap = 0.5 * min(self._min_overlap, best.fit.overlap)  # a shifted pose overlaps less
@@ -250,7 +277,7 @@ class PairVerifier:
                 alts = local_minima(land, v.ambiguity_min_separation_m, 3.0 * c0 + 1e-3,
                                     limit=v.landscape_alternatives, plausible=plausible) if np.isfinite(c0) else []
                 land_ratio = alts[0].cost / max(c0, 1e-9) if alts else float("inf")
-                if alts:
+                if alts and refine:
                     for k, alt in enumerate(alts):
                         T0 = make_T(t=[alt.shift[0], alt.shift[1], 0.0]) @ T
                         if any(_close(T0, h.reg.T_target_source, 2.0, 2.0) for h in pool):

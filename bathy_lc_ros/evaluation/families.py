@@ -49,7 +49,7 @@ def run_one(preset: str, seed: int, cfg, work: Path, progress: bool = False, met
     ate_dr, ate_c = s["ate"]["dr"]["rms_m"], s["ate"]["corrected"]["rms_m"]
     rej = s["detector_stats"].get("rejected", {})
     reg = registrable_sources(r.pipeline.submaps, r.gt, r.overlap, r.positive_sources,
-                              cfg.overlap.positive_min_fraction, cfg.pipeline.detection)
+                              cfg.overlap.positive_min_fraction, cfg.pipeline.detection, cfg.pipeline.drift)
     covered = {e.source_id for e in kept if e.correct}
     return {
         "preset": preset, "seed": seed, "method": method, "submaps": s["submaps"], "sources_with_overlap": s["sources_with_true_overlap"],

@@ -2,10 +2,11 @@
 
 A pair is *registrable* when, at its true relative pose, the verifier's own covariance (point-to-plane information
 of the overlap, verification/information.py) passes its degeneracy test (``max_horizontal_sigma_m``,
-``max_yaw_sigma_deg``): no front-end, GICP start or network can publish a closure the seabed does not constrain.
-A source submap is registrable when one of its truly overlapping targets is. On a featureless plain or along a
-single straight trench most overlaps are not, so a recall of 0.6 there is out of reach of every method: the
-families report shows recall next to this ceiling.
+``max_yaw_sigma_deg``) and the landscape part of its ambiguity test (no distinct, DR-plausible shift of the source
+fits about as well: ``PairVerifier.ambiguity_at``): whatever the front-end, the network or the GICP start, the
+verifier publishes no closure the seabed does not pin down. A source submap is registrable when one of its truly
+overlapping targets is. On a featureless plain, along a single straight trench or on sand waves with DR worse
+than their spacing many overlaps are not: the families report shows recall next to this ceiling.
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..config.detection import DetectionConfig
+from ..config.drift import DriftConfig
 from ..detection.verify import PairVerifier
 from ..types import Submap
 from ..verification.surface import build_surface
@@ -28,12 +30,18 @@ class Registrability(NamedTuple):
 
 def registrable_sources(submaps: list[Submap], gt: GroundTruth, overlap: dict[tuple[int, int], float],
                         positive_sources: list[int], min_overlap: float, detection: DetectionConfig,
-                        max_targets: int = 4) -> Registrability:
+                        drift: DriftConfig | None = None, max_targets: int = 3) -> Registrability:
     """Registrable sources among ``positive_sources``: for each, its ``max_targets`` most-overlapping targets
     (``overlap``: (source, target) → GT overlap fraction, those ≥ ``min_overlap``) are tested at the true pose,
-    most-overlapping first, until one passes."""
+    most-overlapping first, until one passes. ``drift``: the DR model the detector uses (the ambiguity test's
+    reach: DR-plausible shifts only)."""
+    from ..verification.drift import DriftModel, DriftTrack
+
     by_id = {s.id: s for s in submaps}
-    verifier = PairVerifier(detection)
+    verifier = PairVerifier(detection, drift=drift)
+    track = DriftTrack(DriftModel(drift))
+    for s in submaps:
+        track.add(s.id, s.T_odom_submap, s.travelled_m)
     surfaces: dict[int, object] = {}
     out, sig = [], {}
     for sid in positive_sources:
@@ -49,7 +57,8 @@ def registrable_sources(submaps: list[Submap], gt: GroundTruth, overlap: dict[tu
             if info is None:
                 continue
             best = min(best, float(info.horizontal_sigmas_m[1]))
-            if not verifier.degenerate(info):
+            if not verifier.degenerate(info) and not verifier.ambiguity_at(
+                    s, t, T_target_source, info, track.relative_covariance(tid, sid), surfaces[tid]):
                 out.append(sid)
                 break
         sig[sid] = best
