@@ -79,7 +79,7 @@ def print_summary(summary: dict) -> None:
               for k, v in summary.get("input_anomalies", {}).items()),
             ("submaps", summary["submaps"]),
             ("candidates tested", summary["detector"].get("candidates_tested", "-")),
-            ("registered from DR alone (too few matches)", summary["detector"].get("dr_fallback_registrations", "-")),
+            ("registered in the DR-nearest fallback", summary["detector"].get("dr_fallback_registrations", "-")),
             ("closures accepted", summary["closures_accepted"]),
             ("closures rejected (detector)", _rejected(summary["detector"])),
             ("closures rejected (back-end)", summary["closures_rejected_by_backend"]),

@@ -54,11 +54,13 @@ class MatchingConfig:
     max_registrations: int = param(3, min=1, help="candidates of one source registered and verified, in order of "
                                    "match count then DR distance, until one (or max_closures_per_source) verifies; "
                                    "the rest are not_best")
-    dr_fallback_registrations: int = param(1, min=0, help="learned mode: when no candidate with enough matches "
-                                           "verified, this many of the others (nearest DR centre first) are "
-                                           "registered by GICP from the DR prior alone and verified the same way, "
-                                           "so that the learned front-end never loses a pair DR + GICP gets (low-"
-                                           "relief seabed where the descriptors do not separate); 0 = off")
+    dr_fallback_registrations: int = param(2, min=0, help="learned mode: when no candidate verified, this many "
+                                           "of those not tried yet (nearest DR centre first; below min_matches: by "
+                                           "GICP from the DR prior alone) are registered and verified the same way, "
+                                           "so that the learned front-end does not lose a pair DR + GICP gets (low-"
+                                           "relief seabed where the descriptors do not separate). Measured "
+                                           "(SIMULATION, low_relief seed 0): 1 lost 2 of the 26 sources DR + GICP "
+                                           "closed, one with a few matches, one ranked 7th by match count; 0 = off")
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,7 @@ class DetectorStats:
     submaps_added: int = 0
     candidates_tested: int = 0  # candidates whose features were matched
     candidates_accepted: int = 0  # with >= min_matches
-    dr_fallback_registrations: int = 0  # candidates below min_matches registered from the DR prior alone
+    dr_fallback_registrations: int = 0  # registered in the fallback (nearest DR first) after no candidate verified
     closures: int = 0  # loop closures returned
     prior_candidates_tested: int = 0  # prior-map candidates whose features were matched
     prior_closures: int = 0  # of the closures, onto a prior map
@@ -237,24 +237,33 @@ class LoopClosureDetector:
     def _register_ranked(self, s: Submap, targets: dict[int, Submap], accepted: list, few: list,
                          closures: list[LoopClosure], learned: bool = True, **kw) -> None:
         """Register ``accepted`` ((match count or pair score, target id, matches), best first) until enough verify
-        or ``max_registrations`` were tried; when none verified, GICP from the prior alone on the first
-        ``dr_fallback_registrations`` of ``few`` ((match count, target id), nearest first: what the descriptors
-        missed). The rest are rejected as not_best / too_few_matches. ``kw``: to :meth:`_register`."""
+        or ``max_registrations`` were tried; when none verified, the first ``dr_fallback_registrations`` of the
+        candidates not tried yet, nearest DR centre first (``few``: (match count, target id) below min_matches,
+        registered by GICP from the prior alone; untried accepted ones keep their matches): what the descriptors
+        ranked wrong or missed. The rest are rejected as not_best / too_few_matches. ``kw``: to :meth:`_register`."""
         mc = self.config.matching
         limit = mc.max_closures_per_source if mc.keep_multiple else 1
+        pool = []  # not tried: (reason if rejected, match count or score, target id, matches)
         for k, (n, tid, m) in enumerate(accepted):
             n, score = (n, float("nan")) if learned else (0, float(n))
             if len(closures) >= limit or k >= mc.max_registrations:
-                self._reject(tid, n, "not_best", score=score)
+                pool.append(("not_best", n, score, tid, m))
                 continue
             self._register(s, targets[tid], m, n, closures, score, **kw)
-        fallback = mc.dr_fallback_registrations if not closures else 0
-        for i, (n, tid) in enumerate(few):
-            if i >= fallback or closures:
-                self._reject(tid, n, "too_few_matches")
-                continue
-            self.stats.dr_fallback_registrations += 1
-            self._register(s, targets[tid], None, n, closures, **kw)
+        pool += [("too_few_matches", n, float("nan"), tid, None) for n, tid in few]
+        if learned and not closures and mc.dr_fallback_registrations > 0:
+            xy = s.T_odom_submap[:2, 3]
+            pool.sort(key=lambda c: (float(np.hypot(*(targets[c[3]].T_odom_submap[:2, 3] - xy))), c[3]))
+            tried = 0
+            for _reason, n, score, tid, m in pool[:mc.dr_fallback_registrations]:
+                if closures:
+                    break
+                tried += 1
+                self.stats.dr_fallback_registrations += 1
+                self._register(s, targets[tid], m, n, closures, score, **kw)
+            pool = pool[tried:]
+        for reason, n, score, tid, _m in pool:
+            self._reject(tid, n, reason, score=score)
 
     def _prior_closures(self, s: Submap, fs) -> list[LoopClosure]:
         """Closures of ``s`` onto the prior maps: ``s`` placed in their frame by the relocalisation estimate

@@ -78,7 +78,7 @@
         keep_multiple: false
         max_closures_per_source: 3
         max_registrations: 3
-        dr_fallback_registrations: 1
+        dr_fallback_registrations: 2
       registration:
         svd_max_matches: 20
         ransac_iterations: 1000
