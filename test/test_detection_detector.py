@@ -245,3 +245,39 @@ def test_submap_validation():
     s.T_odom_submap = s.T_odom_submap * 2.0
     with pytest.raises(ValueError, match="rigid"):
         det.add_submap(s)
+
+
+def test_fallback_tries_the_untried_candidates_nearest_dr_first():
+    """Pure ranking logic (registration stubbed): after the max_registrations best-matched candidates fail, the
+    fallback registers the candidates not tried yet by DR distance, the accepted ones with their matches; the
+    rest are rejected not_best / too_few_matches."""
+    def run(winner, fallback):
+        cfg = DetectionConfig()
+        cfg = dataclasses.replace(cfg, matching=dataclasses.replace(cfg.matching, max_registrations=3,
+                                                                    dr_fallback_registrations=fallback))
+        det = LoopClosureDetector(cfg, None)
+        calls = []
+
+        def register(s, t, m, n, out, score=float("nan"), **kw):
+            calls.append((t.id, m))
+            if t.id == winner:
+                out.append(t.id)
+        det._register = register
+        # target DR distances from the source at the origin: 4 nearest (10 m), then 5 (20 m), 3, 2, 1
+        targets = {k: Submap(k, k, make_T(t=[d, 0.0, 0.0]), 0, 0, np.zeros((1, 3), np.float32), 0.0)
+                   for k, d in ((1, 90.0), (2, 70.0), (3, 50.0), (4, 10.0), (5, 20.0))}
+        src = Submap(9, 9, np.eye(4), 0, 0, np.zeros((1, 3), np.float32), 0.0)
+        accepted = [(30, 1, "m1"), (25, 2, "m2"), (20, 3, "m3"), (15, 4, "m4")]
+        out = []
+        det._register_ranked(src, targets, accepted, [(5, 5)], out)
+        return calls, out, {o.target_id: o.status for o in det.last_outcomes}, det.stats.dr_fallback_registrations
+
+    calls, out, status, fb = run(winner=4, fallback=2)
+    assert calls == [(1, "m1"), (2, "m2"), (3, "m3"), (4, "m4")] and out == [4] and fb == 1
+    assert status == {5: "too_few_matches"}  # found on the first fallback try: the second is not spent
+    calls, out, status, fb = run(winner=5, fallback=2)
+    assert calls[3:] == [(4, "m4"), (5, None)] and out == [5] and fb == 2  # few matches: GICP from DR alone
+    calls, out, status, fb = run(winner=5, fallback=1)
+    assert calls[3:] == [(4, "m4")] and out == [] and status == {5: "too_few_matches"}
+    calls, out, status, fb = run(winner=4, fallback=0)
+    assert len(calls) == 3 and out == [] and status == {4: "not_best", 5: "too_few_matches"} and fb == 0
