@@ -109,15 +109,17 @@ def write_report(report: Path, runs: list[dict], cfg, meta: dict) -> None:
            "the end; *(correct)* = within 2 m / 2 deg of the truth; *gross* = more than 5 m or 5 deg off; "
            "*recall kept* = share of the source submaps that truly overlap an earlier pass and got a correct kept "
            "closure (in brackets: of the *registrable* ones, those the seabed constrains at the true pose well enough to pass "
-           "the verifier's degeneracy test, evaluation/registrability.py: the ceiling of any method); NEES over the kept closures (a consistent 6-DoF covariance averages 6); ATE over the whole DR "
+           "the verifier's degeneracy and landscape-ambiguity tests, evaluation/registrability.py: about the "
+           "ceiling of any front-end under this verification); NEES over the kept closures (a consistent 6-DoF covariance averages 6); ATE over the whole DR "
            "and corrected trajectories.", ""]
     for preset in dict.fromkeys(r["preset"] for r in runs):
         rs = [r for r in runs if r["preset"] == preset]
         out += [f"## {preset}", "", family_table(rs), ""]
-        bad = [e for r in rs for e in r["errors_kept"] if not e["correct"]]
+        bad = [(r.get("method", "ours"), e) for r in rs for e in r["errors_kept"] if not e["correct"]]
         if bad:
             out.append("Kept closures outside 2 m / 2 deg: " + "; ".join(
-                f"{e['source']}→{e['target']} {e['m']:.2f} m / {e['deg']:.2f}° (DR {e['dr_m']:.1f} m)" for e in bad))
+                f"{m} {e['source']}→{e['target']} {e['m']:.2f} m / {e['deg']:.2f}° (DR {e['dr_m']:.1f} m)"
+                for m, e in bad))
             out.append("")
     (report / "results.md").write_text("\n".join(out) + "\n")
 
