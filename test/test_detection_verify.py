@@ -79,3 +79,21 @@ def test_a_pose_dr_cannot_explain_is_rejected():
 def test_no_matches_and_no_dr_hypothesis_is_ransac_failed(f):
     s, t, _, _ = pair(f, (1.0, 1.0))
     assert verify(s, t, None, 10.0, try_dr_prior=False).status == "ransac_failed"
+
+
+def test_weak_closures_must_be_unique_by_a_wider_margin():
+    """The ambiguity decision (pure logic): a landscape minimum within landscape_ambiguity_ratio (1.2) is ambiguous
+    for every closure; one within weak_landscape_ratio (2.0) only for a weak one (sigma > weak_closure_sigma_m,
+    1.5 m); nan (no landscape searched: DR pins it) passes; a rival always makes it ambiguous."""
+    from bathy_lc_ros.verification.information import ConstraintInformation
+    v = PairVerifier(DetectionConfig())
+
+    def info(sigma_max):
+        return ConstraintInformation(np.eye(6), np.eye(6), 0.1, 100, np.ones(6), np.zeros((6, 0)), 50.0,
+                                     np.array([0.5, sigma_max]))
+    strong, weak = info(1.2), info(1.8)
+    assert not v.ambiguous(strong, None, 1.5) and v.ambiguous(weak, None, 1.5)
+    assert v.ambiguous(strong, None, 1.1) and v.ambiguous(weak, None, 1.1)
+    assert not v.ambiguous(weak, None, 2.5) and not v.ambiguous(weak, None, float("inf"))
+    assert not v.ambiguous(weak, None, float("nan"))
+    assert v.ambiguous(strong, object(), float("inf"))
