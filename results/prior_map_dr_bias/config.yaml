@@ -75,7 +75,7 @@ pipeline:
       keep_multiple: false
       max_closures_per_source: 3
       max_registrations: 3
-      dr_fallback_registrations: 1
+      dr_fallback_registrations: 2
     registration:
       svd_max_matches: 20
       ransac_iterations: 1000
@@ -117,7 +117,9 @@ pipeline:
       weak_sigma_scale: 2.5
       inflate_below_slope: 0.015
       weak_ramp_slope: 0.05
-      max_horizontal_sigma_m: 1.5
+      max_horizontal_sigma_m: 2.5
+      weak_closure_sigma_m: 1.5
+      weak_landscape_ratio: 2.0
       max_yaw_sigma_deg: 1.5
       distortion_length_m: 100.0
       distortion_factor: 0.5
