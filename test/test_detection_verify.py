@@ -75,10 +75,24 @@ def test_a_pose_dr_cannot_explain_is_rejected():
     assert v.status == "dr_implausible", v.status
 
 
+def test_far_off_dr_without_matches_closes_through_the_correlation_search():
+    """DR 72 m off and no learned matches. Without GICP from DR only the correlation peaks give GICP the true
+    basin; with it, GICP from DR settles 52 m off, the ambiguity search finds the true basin fitting far better and
+    verifies that instead. Correlation search off and no DR hypothesis: nothing to refine."""
+    s, t, _, T_true = pair(ROUGH, (60.0, -40.0))
+    for kw in ({"try_dr_prior": False}, {}):
+        v = verify(s, t, None, 30.0, **kw)
+        assert v.status == "closure", (kw, v.status)
+        assert v.best.origin.startswith("correlation" if kw else "landscape"), v.best.origin
+        err_m, err_deg = geo.pose_error(v.closure.T_target_source, T_true)
+        assert err_m < 0.3 and err_deg < 0.3
+    assert verify(s, t, None, 30.0, try_dr_prior=False, correlation_hypotheses=0).status == "ransac_failed"
+
+
 @pytest.mark.parametrize("f", [ROUGH])
 def test_no_matches_and_no_dr_hypothesis_is_ransac_failed(f):
     s, t, _, _ = pair(f, (1.0, 1.0))
-    assert verify(s, t, None, 10.0, try_dr_prior=False).status == "ransac_failed"
+    assert verify(s, t, None, 10.0, try_dr_prior=False, correlation_hypotheses=0).status == "ransac_failed"
 
 
 def test_weak_closures_must_be_unique_by_a_wider_margin():
@@ -96,4 +110,5 @@ def test_weak_closures_must_be_unique_by_a_wider_margin():
     assert v.ambiguous(strong, None, 1.1) and v.ambiguous(weak, None, 1.1)
     assert not v.ambiguous(weak, None, 2.5) and not v.ambiguous(weak, None, float("inf"))
     assert not v.ambiguous(weak, None, float("nan"))
+    assert v.ambiguous(strong, None, 1.5, strict=True)  # found by the correlation search: the wider margin too
     assert v.ambiguous(strong, object(), float("inf"))

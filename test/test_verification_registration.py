@@ -9,7 +9,7 @@ from bathy_lc_ros import geometry as geo
 from bathy_lc_ros.detection.consistency import consistency_rms
 from bathy_lc_ros.verification.fit import fit_score
 from bathy_lc_ros.verification.information import constraint_information
-from bathy_lc_ros.verification.landscape import local_minima, shift_landscape
+from bathy_lc_ros.verification.landscape import correlation_search, local_minima, shift_landscape
 from bathy_lc_ros.verification.refine import refine_with_distortion, undistort
 from bathy_lc_ros.verification.surface import build_surface
 
@@ -143,6 +143,39 @@ def test_landscape_finds_the_wavelength_alternatives_of_periodic_seabed():
     j, i = np.unravel_index(np.nanargmin(rough.cost), rough.cost.shape)
     assert (rough.shifts_x[i], rough.shifts_y[j]) == (0.0, 0.0)
     assert A.shape == (8192, 3)
+
+
+def _height_variance_naive(A, B, cell):
+    """Reference for one landscape value: variance of the gridded height difference over the common cells."""
+    def grid(P):
+        g = {}
+        for key, z in zip(map(tuple, np.floor(P[:, :2] / cell).astype(int)), P[:, 2]):
+            g.setdefault(key, []).append(z)
+        return {k: np.mean(v) for k, v in g.items()}
+    ga, gb = grid(A), grid(B)
+    d = np.array([ga[k] - gb[k] for k in ga.keys() & gb.keys()])
+    return float(d.var()), len(d)
+
+
+def test_correlation_search_finds_a_far_off_pose_in_the_gicp_basin():
+    """DR 72 m and 4 deg off on rough seabed: the best peak of the search (turns of 2 deg, shifts within 100 m)
+    lies within GICP's basin of the truth; the peak's cost equals a brute-force evaluation at its pose."""
+    rng = np.random.default_rng(6)
+    T_true = geo.make_T(geo.rot_z(0.7), [40.0, 15.0, 0.0])
+    A, Ps = cloud(ROUGH, rng), cloud(ROUGH, rng, T_true)
+    T_dr = geo.make_T(geo.rot_z(np.radians(4.0)), [60.0, -40.0, 0.0]) @ T_true
+    peaks = correlation_search(A, Ps, T_dr, 100.0, yaws_deg=np.arange(-6.0, 6.1, 2.0), limit=3)
+    assert len(peaks) == 3 and peaks[0].cost <= peaks[1].cost <= peaks[2].cost
+    err_m, err_deg = geo.pose_error(peaks[0].T_target_source, T_true)
+    assert err_m < 3.0 and err_deg < 1.5, (err_m, err_deg)
+    assert peaks[0].yaw_deg == -4.0
+    var, n = _height_variance_naive(A, geo.transform_points(peaks[0].T_target_source, Ps), 2.0)
+    assert abs(var - peaks[0].cost) < 0.05 * var + 1e-3 and abs(n - peaks[0].overlap) <= 0.05 * n
+    # a filter that rejects the true basin (e.g. a DR gate) leaves only worse peaks
+    far = correlation_search(A, Ps, T_dr, 100.0, yaws_deg=[-4.0, -2.0, 0.0], limit=3,
+                             plausible=lambda T: geo.pose_error(T, T_true)[0] > 10.0)
+    assert all(geo.pose_error(p.T_target_source, T_true)[0] > 10.0 for p in far)
+    assert all(p.cost > peaks[0].cost for p in far)
 
 
 def distorted_pair(f, b, k, rng):

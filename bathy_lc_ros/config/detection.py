@@ -136,6 +136,18 @@ class VerificationConfig:
     landscape_max_shift_m: float = param(100.0, min=0.0, help="largest shift searched (also bounded by 3 sigma of "
                                          "the DR uncertainty)")
     landscape_alternatives: int = param(4, min=0, max=10, help="landscape minima refined by GICP")
+    correlation_hypotheses: int = param(2, min=0, max=10, help="when no learned or DR hypothesis verified: GICP "
+                                        "from this many more, the best peaks of a terrain-correlation search over "
+                                        "the DR uncertainty (shifts within the landscape reach, turns within 3 "
+                                        "sigma of the DR yaw; verification/landscape.py), then the same checks. "
+                                        "Measured (SIMULATION, weak_nav seed 0): at 95-102 m DR error, where every "
+                                        "learned match was wrong, the best peak lay 2-8 m / 1 deg from the truth; "
+                                        "0 = off")
+    correlation_max_yaw_deg: float = param(6.0, min=0.0, max=45.0, help="largest turn tried by the correlation "
+                                           "search")
+    correlation_yaw_step_deg: float = param(2.0, min=0.1, max=45.0, help="turn step of the correlation search")
+    correlation_min_overlap: float = param(0.15, min=0.0, max=1.0, help="a correlation shift counts where this "
+                                           "fraction of the smaller cloud's landscape cells overlap")
     landscape_ambiguity_ratio: float = param(1.2, min=0.0, help="ambiguous outright when a distinct, DR-plausible "
                                              "landscape minimum costs less than this times the best pose's "
                                              "(gridded heights; 0 = decide on the GICP-refined alternatives only)")

@@ -1,14 +1,17 @@
 """Multi-hypothesis registration and verification of one candidate pair (source = newer submap, target = earlier).
 
-Hypotheses: the distinct RANSAC poses from the learned matches and the DR relative pose, each refined by GICP.
+Hypotheses: the distinct RANSAC poses from the learned matches and the DR relative pose, each refined by GICP;
+when none of them verifies (and DR is uncertain enough to search), also the best peaks of a terrain-correlation
+search over the DR uncertainty (shifts and turns), where DR is far off and the learned matches are wrong.
 The accepted pose is the best-fitting one (point-to-plane fit cost, verification/fit.py) among those that converge
 and pass the DR-uncertainty gate; it must then
 1. fit better than DR does (``no_improvement``) over enough overlap (``too_few_overlap_cells``);
 2. constrain at least one horizontal direction (``degenerate``); weak directions get an inflated covariance;
 3. have no distinct alternative that fits nearly as well (``ambiguous``): the other hypotheses, plus GICP from
    the minima of the terrain-correlation landscape (periodic seabed: one wavelength away; along a crest); a
-   weak closure (horizontal sigma above ``weak_closure_sigma_m``) must beat every such minimum by
-   ``weak_landscape_ratio``.
+   weak closure (horizontal sigma above ``weak_closure_sigma_m``) or one found by a correlation search must
+   beat every such minimum by ``weak_landscape_ratio``. When such an alternative fits better than the best
+   hypothesis, it becomes the best and is verified in turn.
 Everything is in submap frames: ``T_target_source`` maps source points into the target frame.
 """
 from __future__ import annotations
@@ -26,15 +29,20 @@ from ..types import LoopClosure, Submap
 from ..verification.drift import chi2_threshold, mahalanobis2
 from ..verification.fit import FitScore, fit_score
 from ..verification.information import ConstraintInformation, constraint_information
-from ..verification.landscape import local_minima, shift_landscape
+from ..verification.landscape import correlation_search, local_minima, shift_landscape
 from ..verification.refine import refine_with_distortion, undistort
 from ..verification.surface import Surface, build_surface
 from .consistency import pair_consistency
 from .registration import GicpPair, Registration, ransac_hypotheses, rotation_angle_deg, svd_align
 
 
+# a first verdict that a basin the learned and DR hypotheses missed could change: retried from correlation peaks
+RETRY_WITH_CORRELATION = frozenset({"ransac_failed", "implausible_coarse", "gicp_not_converged", "dr_implausible",
+                                    "too_few_overlap_cells", "no_improvement", "degenerate"})
+
+
 class Hypothesis(NamedTuple):
-    origin: str  # 'ransac<k>', 'dr', 'landscape<k>'
+    origin: str  # 'ransac<k>', 'dr', 'correlation<k>', 'landscape<k>'
     T_init: np.ndarray
     reg: Registration
     fit: FitScore
@@ -117,25 +125,56 @@ class PairVerifier:
     @staticmethod
     def _basin(origin: str) -> tuple[float, float]:
         """How close an initial pose must be to an earlier result to be skipped (m, deg): GICP from the DR pose
-        lands where a learned hypothesis converged when it starts within a few metres of it."""
-        return (3.0, 2.0) if origin == "dr" else (1.0, 1.0)
+        or a correlation peak lands where a learned hypothesis converged when it starts within a few metres of it."""
+        return (1.0, 1.0) if origin.startswith("ransac") else (3.0, 2.0)
 
     # ------------------------------------------------------------------ verification
     def verify(self, s: Submap, t: Submap, m, n_matches: int, C_dr: np.ndarray, surface: Surface) -> Verdict:
-        cfg, v = self.cfg, self.cfg.verification
+        v = self.cfg.verification
         T_prior = inv(t.T_odom_submap) @ s.T_odom_submap
         Ps, Pt = np.asarray(s.points, dtype=float), np.asarray(t.points, dtype=float)
         self._pair = None
         Pfit = Ps[::2]
         self._min_overlap = max(int(v.min_overlap_fraction * len(Pfit)), 12)
         inits, coarse_status = self._coarse(s, t, m, T_prior)
-        if not inits:
-            return Verdict(coarse_status, None, None, [], None)
         hyps: list[Hypothesis] = []
+        self._add(inits, hyps, Ps, Pt, Pfit, surface, T_prior, C_dr)
+        verdict = self._decide(s, t, hyps, coarse_status, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface)
+        if verdict.status in RETRY_WITH_CORRELATION and v.correlation_hypotheses > 0:
+            n = len(hyps)
+            self._add(self._correlation_inits(Ps, Pt, T_prior, C_dr), hyps, Ps, Pt, Pfit, surface, T_prior, C_dr)
+            if len(hyps) > n:
+                verdict = self._decide(s, t, hyps, verdict.status, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface)
+        return verdict
+
+    def _add(self, inits, hyps, Ps, Pt, Pfit, surface, T_prior, C_dr) -> None:
+        """GICP from each initial pose not in the basin of an earlier hypothesis; appended to ``hyps``."""
         for origin, T0 in inits:
             if any(_close(T0, h.T_init) or _close(T0, h.reg.T_target_source, *self._basin(origin)) for h in hyps):
                 continue  # the same basin: GICP would land where it did
             hyps.append(self._refine(origin, T0, Ps, Pt, Pfit, surface, T_prior, C_dr))
+
+    def _correlation_inits(self, Ps, Pt, T_prior, C_dr) -> list[tuple[str, np.ndarray]]:
+        """Initial poses from the terrain-correlation peaks over the DR uncertainty (within the DR gate)."""
+        v = self.cfg.verification
+        t0 = time.perf_counter()
+        sigma_xy = math.sqrt(max(np.linalg.eigvalsh(C_dr[:2, :2]).max(), 0.0))
+        turn = min(v.correlation_max_yaw_deg, 3.0 * math.degrees(math.sqrt(max(C_dr[5, 5], 0.0))))
+        if 3.0 * sigma_xy < self.cfg.registration.max_correspondence_distance_m and turn < 2.0:
+            return []  # GICP from DR already starts within reach of every DR-plausible pose
+        reach = min(v.landscape_max_shift_m, 3.0 * sigma_xy + v.ambiguity_min_separation_m)
+        n = int(math.ceil(turn / v.correlation_yaw_step_deg - 1e-9))
+        yaws = v.correlation_yaw_step_deg * np.arange(-n, n + 1)
+        gate = lambda T: mahalanobis2(se3_delta(T_prior, T), C_dr) <= self.gate  # noqa: E731
+        peaks = correlation_search(Pt, Ps, T_prior, reach, yaws, v.landscape_cell_m, v.correlation_min_overlap,
+                                   v.ambiguity_min_separation_m + 2.0, v.correlation_hypotheses, gate)
+        self._t("coarse", t0)
+        return [(f"correlation{k}", p.T_target_source) for k, p in enumerate(peaks)]
+
+    def _decide(self, s, t, hyps, coarse_status, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface) -> Verdict:
+        """The best converged, DR-plausible hypothesis, then :meth:`_accept`; or why there is none."""
+        if not hyps:
+            return Verdict(coarse_status, None, None, [], None)
         t0 = time.perf_counter()
         # not converged = GICP still creeping (e.g. along a crest) after max_iterations: its fit still counts
         ok = [h for h in hyps if h.reg.num_inliers >= 6 and h.fit.overlap > 0]
@@ -152,6 +191,12 @@ class PairVerifier:
             return Verdict("gicp_not_converged", None, None, hyps, None)
         best = min(plausible, key=lambda h: h.fit.cost)
         verdict = self._accept(s, t, best, hyps, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface)
+        for _ in range(2):  # the ambiguity search found a basin that fits better: it is the answer to verify
+            r = verdict.rival
+            if verdict.status != "ambiguous" or r is None or not r.reg.converged or not r.fit.cost < best.fit.cost:
+                break
+            best = r
+            verdict = self._accept(s, t, best, hyps, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface)
         self._t("verification", t0)
         return verdict
 
@@ -181,7 +226,7 @@ class PairVerifier:
             return Verdict("degenerate", None, best, hyps, info, before.rms, best.fit.rms)
         if v.ambiguity:
             rival, land_ratio = self._rival(best, hyps, info, T_prior, C_dr, Ps, Pt, Pfit, surface)
-            if self.ambiguous(info, rival, land_ratio):
+            if self.ambiguous(info, rival, land_ratio, strict=best.origin.startswith(("correlation", "landscape"))):
                 return Verdict("ambiguous", None, best, hyps, info, before.rms, best.fit.rms, rival, land_ratio)
         else:
             land_ratio = float("nan")
@@ -217,11 +262,13 @@ class PairVerifier:
         return bool(info.horizontal_sigmas_m[1] > v.max_horizontal_sigma_m
                     or math.degrees(math.sqrt(info.covariance[5, 5])) > v.max_yaw_sigma_deg)
 
-    def ambiguous(self, info: ConstraintInformation, rival: Hypothesis | None, land_ratio: float) -> bool:
+    def ambiguous(self, info: ConstraintInformation, rival: Hypothesis | None, land_ratio: float,
+                  strict: bool = False) -> bool:
         """A distinct alternative fits nearly as well, a landscape minimum is within landscape_ambiguity_ratio, or
-        the closure is weak and one is within weak_landscape_ratio (``land_ratio`` nan: not searched, passes)."""
+        the closure is weak (or ``strict``: found by a terrain-correlation search, the best of many peaks) and one is
+        within weak_landscape_ratio (``land_ratio`` nan: not searched, passes)."""
         v = self.cfg.verification
-        weak = info.horizontal_sigmas_m[1] > v.weak_closure_sigma_m
+        weak = strict or info.horizontal_sigmas_m[1] > v.weak_closure_sigma_m
         return bool(rival is not None or land_ratio <= v.landscape_ambiguity_ratio
                     or (weak and land_ratio < v.weak_landscape_ratio))
 

@@ -2,7 +2,7 @@
 
 Methods (each a whole pipeline: candidates → detection → registration → verification → back-end): ``ours`` (the
 learned front-end), ``dr_gicp`` (``detection.matching.mode`` none: no network; every candidate, nearest DR
-centre first, registered by GICP from DR and verified) and ``pss`` (the same, candidates gated by the Jung et
+centre first, registered by GICP from DR and verified, no correlation search) and ``pss`` (the same, candidates gated by the Jung et
 al. 2025 structural similarity, highest score first).
 
 - Closures: correct when T_target_source is within ``online.tolerance_m`` / ``online.tolerance_deg`` of the truth
@@ -281,7 +281,7 @@ def _jsonable(o):
 
 def method_pipeline_config(cfg: EvaluationConfig, method: str):
     """The PipelineConfig of an online method: ours as configured; dr_gicp and pss with matching.mode none (no
-    network) and the DR hypothesis on."""
+    network), the DR hypothesis on and no correlation search (GICP from DR is the baseline)."""
     from dataclasses import replace
 
     from ..config.evaluation import ONLINE_METHODS
@@ -292,7 +292,7 @@ def method_pipeline_config(cfg: EvaluationConfig, method: str):
         return cfg.pipeline
     det = cfg.pipeline.detection
     det = replace(det, matching=replace(det.matching, mode="none"),
-                  verification=replace(det.verification, try_dr_prior=True))
+                  verification=replace(det.verification, try_dr_prior=True, correlation_hypotheses=0))
     return replace(cfg.pipeline, detection=det)
 
 

@@ -312,7 +312,8 @@ def results_markdown(meta: dict, paper: dict | None = None, online: dict | None 
     if online:
         lines += ["## Online protocol (whole pipelines over the mission, judged with ground truth)", "",
                   "ours = `process` as configured; dr_gicp = the same pipeline with `detection.matching.mode: none` "
-                  "(no network: every candidate, nearest DR centre first, registered by GICP from DR and verified); "
+                  "(no network: every candidate, nearest DR centre first, registered by GICP from DR and verified; no "
+                  "correlation search); "
                   "pss = dr_gicp with the candidates gated (and ordered) by the structural similarity.", "",
                   online_table(online), ""]
         p = online.get("pss")

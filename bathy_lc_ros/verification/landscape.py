@@ -41,8 +41,11 @@ def _grid(P: np.ndarray, x0: float, y0: float, cell: float, shape: tuple[int, in
 
 
 def shift_landscape(target_points: np.ndarray, source_points_in_target: np.ndarray, cell_m: float = 2.0,
-                    max_shift_m: float = 100.0, min_overlap_fraction: float = 0.3) -> Landscape:
-    """The cost of every shift within +-max_shift_m (grid steps of cell_m) of the source against the target."""
+                    max_shift_m: float = 100.0, min_overlap_fraction: float = 0.3,
+                    min_overlap_cells: int | None = None) -> Landscape:
+    """The cost of every shift within +-max_shift_m (grid steps of cell_m) of the source against the target;
+    nan where fewer cells overlap than ``min_overlap_fraction`` of those at zero shift (or, when given, than
+    ``min_overlap_cells``)."""
     A, B = np.asarray(target_points, dtype=float), np.asarray(source_points_in_target, dtype=float)
     lo = np.minimum(A[:, :2].min(0), B[:, :2].min(0)) - cell_m
     hi = np.maximum(A[:, :2].max(0), B[:, :2].max(0)) + cell_m
@@ -70,10 +73,16 @@ def shift_landscape(target_points: np.ndarray, source_points_in_target: np.ndarr
     N, S1, S2 = np.rint(N[sub]), S1[sub], S2[sub]
     with np.errstate(invalid="ignore", divide="ignore"):
         cost = S2 / N - (S1 / N) ** 2
-    n0 = N[k, k]
-    cost = np.where(N >= max(min_overlap_fraction * n0, 10), np.maximum(cost, 0.0), np.nan)
+    need = min_overlap_fraction * N[k, k] if min_overlap_cells is None else min_overlap_cells
+    cost = np.where(N >= max(need, 10), np.maximum(cost, 0.0), np.nan)
     shifts = idx * cell_m
     return Landscape(shifts, shifts.copy(), cost, N.astype(int))
+
+
+def occupied_cells(points: np.ndarray, cell_m: float) -> int:
+    """Number of distinct xy cells of size ``cell_m`` that ``points`` (N, 3) occupy."""
+    ij = np.floor(np.asarray(points, dtype=float)[:, :2] / cell_m).astype(np.int64)
+    return int(len(np.unique(ij, axis=0))) if len(ij) else 0
 
 
 def local_minima(land: Landscape, min_separation_m: float, max_cost: float, neighbourhood_m: float = 10.0,
@@ -94,6 +103,53 @@ def local_minima(land: Landscape, min_separation_m: float, max_cost: float, neig
         if plausible is not None and not plausible(d):
             continue
         out.append(Alternative(d, float(c[jj[o], ii[o]]), int(land.overlap[jj[o], ii[o]])))
+        if len(out) >= limit:
+            break
+    return out
+
+
+class CorrelationPeak(NamedTuple):
+    T_target_source: np.ndarray  # (4, 4) the searched pose moved to the peak: an initial pose for GICP
+    shift: np.ndarray  # (2,) m, in the target frame, after turning by yaw_deg
+    yaw_deg: float  # turn of the source about its centroid (in the target frame)
+    cost: float  # m^2: variance of the height difference over the overlap
+    overlap: int  # overlapping cells
+
+
+def correlation_search(target_points: np.ndarray, source_points: np.ndarray, T_target_source: np.ndarray,
+                       max_shift_m: float, yaws_deg=(0.0,), cell_m: float = 2.0, min_overlap_fraction: float = 0.15,
+                       min_separation_m: float = 5.0, limit: int = 3, plausible=None) -> list[CorrelationPeak]:
+    """Terrain-correlation search around ``T_target_source`` (e.g. the DR relative pose): the source (N, 3, its own
+    frame) turned about its centroid by each of ``yaws_deg`` and shifted within +-``max_shift_m``; the ``limit``
+    best local minima of the height-difference variance, at least ``min_separation_m`` apart, best first.
+
+    A shift counts only where at least ``min_overlap_fraction`` of the smaller cloud's cells overlap (the search
+    starts far from the answer, so zero shift is no reference). ``plausible(T (4, 4)) -> bool`` filters the peaks
+    (e.g. the DR gate). What it gives GICP is a basin, not a verified pose: periodic and flat seabed give several."""
+    from ..geometry import make_T, transform_points
+
+    A = np.asarray(target_points, dtype=float)
+    B0 = transform_points(np.asarray(T_target_source, dtype=float), np.asarray(source_points, dtype=float))
+    need = int(min_overlap_fraction * min(occupied_cells(A, cell_m), occupied_cells(B0, cell_m)))
+    c = B0[:, :2].mean(0)
+    found: list[CorrelationPeak] = []
+    for yaw in yaws_deg:
+        a = np.radians(yaw)
+        R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        T_turn = make_T(R, np.r_[c - R[:2, :2] @ c, 0.0])
+        land = shift_landscape(A, transform_points(T_turn, B0), cell_m, max_shift_m, min_overlap_cells=need)
+        if not np.isfinite(land.cost).any():
+            continue
+        for alt in local_minima(land, 0.0, np.inf, neighbourhood_m=min_separation_m, limit=limit):
+            T = make_T(t=[alt.shift[0], alt.shift[1], 0.0]) @ T_turn @ T_target_source
+            if plausible is None or plausible(T):
+                found.append(CorrelationPeak(T, alt.shift, float(yaw), alt.cost, alt.overlap))
+    found.sort(key=lambda p: p.cost)
+    out: list[CorrelationPeak] = []
+    for p in found:  # one peak per basin across the turns
+        if all(np.linalg.norm(p.T_target_source[:2, 3] - q.T_target_source[:2, 3]) >= min_separation_m
+               for q in out):
+            out.append(p)
         if len(out) >= limit:
             break
     return out
