@@ -141,8 +141,9 @@ class VerificationConfig:
                                         "the DR uncertainty (shifts within the landscape reach, turns within 3 "
                                         "sigma of the DR yaw; verification/landscape.py), then the same checks. "
                                         "Measured (SIMULATION, weak_nav seed 0): at 95-102 m DR error, where every "
-                                        "learned match was wrong, the best peak lay 2-8 m / 1 deg from the truth; "
-                                        "0 = off")
+                                        "learned match was wrong, the best peak lay 2-8 m / 1 deg from the truth. "
+                                        "With it, a landscape minimum of the ambiguity test that fits better than "
+                                        "the accepted pose replaces it (and is verified in turn); 0 = both off")
     correlation_max_yaw_deg: float = param(6.0, min=0.0, max=45.0, help="largest turn tried by the correlation "
                                            "search")
     correlation_yaw_step_deg: float = param(2.0, min=0.1, max=45.0, help="turn step of the correlation search")

@@ -191,8 +191,8 @@ class PairVerifier:
             return Verdict("gicp_not_converged", None, None, hyps, None)
         best = min(plausible, key=lambda h: h.fit.cost)
         verdict = self._accept(s, t, best, hyps, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface)
-        for _ in range(2):  # the ambiguity search found a basin that fits better: it is the answer to verify
-            r = verdict.rival
+        for _ in range(2 if self.cfg.verification.correlation_hypotheses > 0 else 0):
+            r = verdict.rival  # the ambiguity search found a basin that fits better: it is the answer to verify
             if verdict.status != "ambiguous" or r is None or not r.reg.converged or not r.fit.cost < best.fit.cost:
                 break
             best = r
