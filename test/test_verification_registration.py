@@ -168,7 +168,9 @@ def test_correlation_search_finds_a_far_off_pose_in_the_gicp_basin():
     assert len(peaks) == 3 and peaks[0].cost <= peaks[1].cost <= peaks[2].cost
     err_m, err_deg = geo.pose_error(peaks[0].T_target_source, T_true)
     assert err_m < 3.0 and err_deg < 1.5, (err_m, err_deg)
-    assert peaks[0].yaw_deg == -4.0
+    assert peaks[0].yaw_deg == -4.0 and peaks[0].contrast > 10.0
+    flat = correlation_search(cloud(FLAT, rng), cloud(FLAT, rng, T_true), T_dr, 100.0, limit=1)
+    assert flat and flat[0].contrast < 2.0  # nothing stands out on a flat bed
     var, n = _height_variance_naive(A, geo.transform_points(peaks[0].T_target_source, Ps), 2.0)
     assert abs(var - peaks[0].cost) < 0.05 * var + 1e-3 and abs(n - peaks[0].overlap) <= 0.05 * n
     # a filter that rejects the true basin (e.g. a DR gate) leaves only worse peaks

@@ -144,6 +144,10 @@ class VerificationConfig:
                                         "learned match was wrong, the best peak lay 2-8 m / 1 deg from the truth. "
                                         "With it, a landscape minimum of the ambiguity test that fits better than "
                                         "the accepted pose replaces it (and is verified in turn); 0 = both off")
+    correlation_min_contrast: float = param(3.0, min=1.0, help="GICP from a correlation peak only when the median "
+                                            "cost of its landscape is this many times its own (no shift stands "
+                                            "out otherwise). Measured (SIMULATION, positive pairs under DR): flat "
+                                            "1.4-2.2, low relief 3.4-5.7, sand waves 8-23, the demo's relief 31-144")
     correlation_max_yaw_deg: float = param(6.0, min=0.0, max=45.0, help="largest turn tried by the correlation "
                                            "search")
     correlation_yaw_step_deg: float = param(2.0, min=0.1, max=45.0, help="turn step of the correlation search")

@@ -169,7 +169,8 @@ class PairVerifier:
         peaks = correlation_search(Pt, Ps, T_prior, reach, yaws, v.landscape_cell_m, v.correlation_min_overlap,
                                    v.ambiguity_min_separation_m + 2.0, v.correlation_hypotheses, gate)
         self._t("coarse", t0)
-        return [(f"correlation{k}", p.T_target_source) for k, p in enumerate(peaks)]
+        return [(f"correlation{k}", p.T_target_source) for k, p in enumerate(peaks)
+                if p.contrast >= v.correlation_min_contrast]  # else no shift stands out: a flat bed
 
     def _decide(self, s, t, hyps, coarse_status, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface) -> Verdict:
         """The best converged, DR-plausible hypothesis, then :meth:`_accept`; or why there is none."""

@@ -114,6 +114,7 @@ class CorrelationPeak(NamedTuple):
     yaw_deg: float  # turn of the source about its centroid (in the target frame)
     cost: float  # m^2: variance of the height difference over the overlap
     overlap: int  # overlapping cells
+    contrast: float  # median cost of its landscape / its cost: ~1.5-2 on a flat bed, 3-6 low relief, 8+ rough
 
 
 def correlation_search(target_points: np.ndarray, source_points: np.ndarray, T_target_source: np.ndarray,
@@ -140,10 +141,12 @@ def correlation_search(target_points: np.ndarray, source_points: np.ndarray, T_t
         land = shift_landscape(A, transform_points(T_turn, B0), cell_m, max_shift_m, min_overlap_cells=need)
         if not np.isfinite(land.cost).any():
             continue
+        median = float(np.nanmedian(land.cost))
         for alt in local_minima(land, 0.0, np.inf, neighbourhood_m=min_separation_m, limit=limit):
             T = make_T(t=[alt.shift[0], alt.shift[1], 0.0]) @ T_turn @ T_target_source
             if plausible is None or plausible(T):
-                found.append(CorrelationPeak(T, alt.shift, float(yaw), alt.cost, alt.overlap))
+                found.append(CorrelationPeak(T, alt.shift, float(yaw), alt.cost, alt.overlap,
+                                             median / max(alt.cost, 1e-12)))
     found.sort(key=lambda p: p.cost)
     out: list[CorrelationPeak] = []
     for p in found:  # one peak per basin across the turns
