@@ -111,6 +111,11 @@ pipeline:
       landscape_cell_m: 2.0
       landscape_max_shift_m: 100.0
       landscape_alternatives: 4
+      correlation_hypotheses: 2
+      correlation_min_contrast: 3.0
+      correlation_max_yaw_deg: 6.0
+      correlation_yaw_step_deg: 2.0
+      correlation_min_overlap: 0.15
       landscape_ambiguity_ratio: 1.2
       min_effective_slope: 0.035
       inflate_sigma_m: 100.0
