@@ -194,8 +194,9 @@ class PairVerifier:
         verdict = self._accept(s, t, best, hyps, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface)
         for _ in range(2 if self.cfg.verification.correlation_hypotheses > 0 else 0):
             r = verdict.rival  # the ambiguity search found a basin that fits better: it is the answer to verify
-            if verdict.status != "ambiguous" or r is None or not r.reg.converged or not r.fit.cost < best.fit.cost:
-                break
+            if (verdict.status != "ambiguous" or r is None or not r.reg.converged
+                    or not r.fit.cost * self.cfg.verification.ambiguity_cost_ratio < best.fit.cost):
+                break  # only clearly better: else the old best would make the new one ambiguous in turn
             best = r
             verdict = self._accept(s, t, best, hyps, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface)
         self._t("verification", t0)
