@@ -8,7 +8,7 @@ from test_detection_registration import disc_points, seabed
 
 from bathy_lc_ros.config.detection import CandidateConfig, DetectionConfig
 from bathy_lc_ros.detection.candidates import CentreIndex, brute_force_query
-from bathy_lc_ros.detection.detector import LoopClosureDetector
+from bathy_lc_ros.detection.detector import CandidateOutcome, LoopClosureDetector
 from bathy_lc_ros.geometry import inv, make_T, pose_error, rot_z, rpy_to_R, transform_points
 from bathy_lc_ros.types import Submap, SubmapFeatures
 
@@ -281,3 +281,40 @@ def test_fallback_tries_the_untried_candidates_nearest_dr_first():
     assert calls[3:] == [(4, "m4")] and out == [] and status == {5: "too_few_matches"}
     calls, out, status, fb = run(winner=4, fallback=0)
     assert len(calls) == 3 and out == [] and status == {4: "not_best", 5: "too_few_matches"} and fb == 0
+
+
+def test_a_weak_first_closure_keeps_looking_and_the_strongest_stays():
+    """Pure ranking logic (registration stubbed): the best-matched candidate verifies with a weak covariance
+    (sigma 2.2 m > weak_closure_sigma_m), so the next ones are registered too and the strongest is kept, the
+    weak one becoming not_best; a strong first closure ends the search; prefer_strong off: the first one stays."""
+    from types import SimpleNamespace
+
+    def run(sigmas, prefer=True):
+        cfg = DetectionConfig()
+        cfg = dataclasses.replace(cfg, matching=dataclasses.replace(cfg.matching, prefer_strong=prefer))
+        det = LoopClosureDetector(cfg, None)
+        calls = []
+
+        def register(s, t, m, n, out, score=float("nan"), **kw):
+            calls.append(t.id)
+            if sigmas.get(t.id) is not None:
+                out.append(SimpleNamespace(target_id=t.id, covariance=np.diag([sigmas[t.id] ** 2] * 6)))
+                det.stats.closures += 1
+                det.last_outcomes.append(CandidateOutcome(t.id, n, "closure"))
+        det._register = register
+        targets = {k: Submap(k, k, make_T(t=[10.0 * k, 0.0, 0.0]), 0, 0, np.zeros((1, 3), np.float32), 0.0)
+                   for k in (1, 2, 3, 4)}
+        src = Submap(9, 9, np.eye(4), 0, 0, np.zeros((1, 3), np.float32), 0.0)
+        out = []
+        det._register_ranked(src, targets, [(30, 1, "m"), (29, 2, "m"), (28, 3, "m"), (27, 4, "m")], [], out)
+        return calls, [c.target_id for c in out], {o.target_id: o.status for o in det.last_outcomes}, det.stats
+
+    calls, kept, status, st = run({1: 2.2, 2: 1.3, 3: 1.0})
+    assert calls == [1, 2] and kept == [2] and status == {1: "not_best", 2: "closure", 4: "not_best", 3: "not_best"}
+    assert st.closures == 1 and st.rejected["not_best"] == 3
+    calls, kept, status, _ = run({1: 2.2, 2: None, 3: 1.8})  # all weak: max_registrations tried, the stronger stays
+    assert calls == [1, 2, 3] and kept == [3] and status[1] == "not_best" and status[4] == "not_best"
+    calls, kept, _, _ = run({1: 1.2, 2: 0.5})  # strong first: done
+    assert calls == [1] and kept == [1]
+    calls, kept, _, _ = run({1: 2.2, 2: 1.3}, prefer=False)
+    assert calls == [1] and kept == [1]

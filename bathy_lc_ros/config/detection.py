@@ -54,6 +54,11 @@ class MatchingConfig:
     max_registrations: int = param(3, min=1, help="candidates of one source registered and verified, in order of "
                                    "match count then DR distance, until one (or max_closures_per_source) verifies; "
                                    "the rest are not_best")
+    prefer_strong: bool = param(True, help="while every closure a source found is weak (horizontal sigma above "
+                                "verification.weak_closure_sigma_m), keep registering its ranked candidates (up to "
+                                "max_registrations) and keep the strongest; the others become not_best. Measured "
+                                "(SIMULATION, low_relief seed 1): the first to verify overlapped 0.26 (sigma 2.2 m, "
+                                "2.8 m off), the next 0.87 (sigma 1.3 m)")
     dr_fallback_registrations: int = param(2, min=0, help="learned mode: when no candidate verified, this many "
                                            "of those not tried yet (nearest DR centre first; below min_matches: by "
                                            "GICP from the DR prior alone) are registered and verified the same way, "

@@ -161,12 +161,19 @@ class LoopClosureDetector:
         self.last_verdicts.append(v)
         if v.closure is None:
             return self._reject(t.id, n_matches, v.status, v.rms_before, v.rms_after, score)
-        if np.sqrt(max(np.linalg.eigvalsh(v.closure.covariance[:2, :2]).max(), 0.0)) > max_sigma_m:
+        if _sigma_xy(v.closure) > max_sigma_m:
             return self._reject(t.id, n_matches, "degenerate", v.rms_before, v.rms_after, score)
         out.append(v.closure)
         self.stats.closures += 1
         self.last_outcomes.append(CandidateOutcome(t.id, n_matches, "closure", v.closure.consistency_rms_before,
                                                    v.closure.consistency_rms_after, score))
+
+    def _demote(self, target_id: int) -> None:
+        """A verified closure not kept (a stronger one of the same source was): its outcome becomes not_best."""
+        k = max(i for i, o in enumerate(self.last_outcomes) if o.target_id == target_id and o.status == "closure")
+        self.last_outcomes[k] = self.last_outcomes[k]._replace(status="not_best")
+        self.stats.closures -= 1
+        self.stats.rejected["not_best"] += 1
 
     def _reject(self, target_id: int, n: int, reason: str, before: float = float("nan"),
                 after: float = float("nan"), score: float = float("nan")) -> None:
@@ -237,19 +244,29 @@ class LoopClosureDetector:
     def _register_ranked(self, s: Submap, targets: dict[int, Submap], accepted: list, few: list,
                          closures: list[LoopClosure], learned: bool = True, **kw) -> None:
         """Register ``accepted`` ((match count or pair score, target id, matches), best first) until enough verify
-        or ``max_registrations`` were tried; when none verified, the first ``dr_fallback_registrations`` of the
+        (with ``prefer_strong``, while all that did are weak it goes on and keeps the strongest) or
+        ``max_registrations`` were tried; when none verified, the first ``dr_fallback_registrations`` of the
         candidates not tried yet, nearest DR centre first (``few``: (match count, target id) below min_matches,
         registered by GICP from the prior alone; untried accepted ones keep their matches): what the descriptors
         ranked wrong or missed. The rest are rejected as not_best / too_few_matches. ``kw``: to :meth:`_register`."""
         mc = self.config.matching
         limit = mc.max_closures_per_source if mc.keep_multiple else 1
+        weak = self.config.verification.weak_closure_sigma_m
+        n0 = len(closures)
         pool = []  # not tried: (reason if rejected, match count or score, target id, matches)
         for k, (n, tid, m) in enumerate(accepted):
             n, score = (n, float("nan")) if learned else (0, float(n))
-            if len(closures) >= limit or k >= mc.max_registrations:
+            found = closures[n0:]
+            enough = len(found) >= limit and not (mc.prefer_strong and all(_sigma_xy(c) > weak for c in found))
+            if enough or k >= mc.max_registrations:
                 pool.append(("not_best", n, score, tid, m))
                 continue
             self._register(s, targets[tid], m, n, closures, score, **kw)
+        if len(closures) - n0 > limit:  # all weak: the strongest stay
+            found = sorted(closures[n0:], key=_sigma_xy)
+            closures[n0:] = found[:limit]
+            for lc in found[limit:]:
+                self._demote(lc.target_id)
         pool += [("too_few_matches", n, float("nan"), tid, None) for n, tid in few]
         if learned and not closures and mc.dr_fallback_registrations > 0:
             xy = s.T_odom_submap[:2, 3]
@@ -299,6 +316,11 @@ class LoopClosureDetector:
         st.prior_closures += len(out)
         self.prior.closures_found(s, out)
         return out
+
+
+def _sigma_xy(lc: LoopClosure) -> float:
+    """The larger horizontal 1-sigma of a closure's covariance (m)."""
+    return float(np.sqrt(max(np.linalg.eigvalsh(np.asarray(lc.covariance)[:2, :2]).max(), 0.0)))
 
 
 def _check_submap(s: Submap) -> None:

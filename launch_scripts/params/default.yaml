@@ -78,6 +78,7 @@
         keep_multiple: false
         max_closures_per_source: 3
         max_registrations: 3
+        prefer_strong: true
         dr_fallback_registrations: 2
       registration:
         svd_max_matches: 20
