@@ -153,6 +153,13 @@ class VerificationConfig:
                                             "cost of its landscape is this many times its own (no shift stands "
                                             "out otherwise). Measured (SIMULATION, positive pairs under DR): flat "
                                             "1.4-2.2, low relief 3.4-5.7, sand waves 8-23, the demo's relief 31-144")
+    correlation_min_fit_overlap: float = param(0.2, min=0.0, max=1.0, help="a closure found by a terrain-"
+                                               "correlation search (a correlation peak or a landscape minimum) must "
+                                               "overlap this fraction of the fitted source points (else "
+                                               "too_few_overlap_cells): over a small overlap the best of many peaks "
+                                               "can be a chance fit. Measured (SIMULATION, paper seed 1): one at "
+                                               "0.12 true overlap, 4.1 m off; the weak_nav and sand-wave ones "
+                                               "0.22-0.56")
     correlation_max_yaw_deg: float = param(6.0, min=0.0, max=45.0, help="largest turn tried by the correlation "
                                            "search")
     correlation_yaw_step_deg: float = param(2.0, min=0.1, max=45.0, help="turn step of the correlation search")

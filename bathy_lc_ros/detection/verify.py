@@ -205,7 +205,8 @@ class PairVerifier:
     def _accept(self, s, t, best, hyps, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface) -> Verdict:
         cfg, v, cc = self.cfg, self.cfg.verification, self.cfg.consistency
         T = best.reg.T_target_source
-        if best.fit.overlap < self._min_overlap:
+        searched = best.origin.startswith(("correlation", "landscape"))  # the best of many peaks
+        if best.fit.overlap < max(self._min_overlap, v.correlation_min_fit_overlap * len(Pfit) * searched):
             return Verdict("too_few_overlap_cells", None, best, hyps, None)
         before = fit_score(surface, Pfit, T_prior, v.fit_tau_m, v.fit_max_dist_m)
         if cc.require_improvement and before.overlap >= self._min_overlap and not best.fit.cost < before.cost:
@@ -228,7 +229,7 @@ class PairVerifier:
             return Verdict("degenerate", None, best, hyps, info, before.rms, best.fit.rms)
         if v.ambiguity:
             rival, land_ratio = self._rival(best, hyps, info, T_prior, C_dr, Ps, Pt, Pfit, surface)
-            if self.ambiguous(info, rival, land_ratio, strict=best.origin.startswith(("correlation", "landscape"))):
+            if self.ambiguous(info, rival, land_ratio, strict=searched):
                 return Verdict("ambiguous", None, best, hyps, info, before.rms, best.fit.rms, rival, land_ratio)
         else:
             land_ratio = float("nan")

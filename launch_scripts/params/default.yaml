@@ -117,6 +117,7 @@
         landscape_alternatives: 4
         correlation_hypotheses: 2
         correlation_min_contrast: 3.0
+        correlation_min_fit_overlap: 0.2
         correlation_max_yaw_deg: 6.0
         correlation_yaw_step_deg: 2.0
         correlation_min_overlap: 0.15
