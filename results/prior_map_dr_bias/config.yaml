@@ -75,6 +75,7 @@ pipeline:
       keep_multiple: false
       max_closures_per_source: 3
       max_registrations: 3
+      prefer_strong: true
       dr_fallback_registrations: 2
     registration:
       svd_max_matches: 20
@@ -111,6 +112,12 @@ pipeline:
       landscape_cell_m: 2.0
       landscape_max_shift_m: 100.0
       landscape_alternatives: 4
+      correlation_hypotheses: 2
+      correlation_min_contrast: 3.0
+      correlation_min_fit_overlap: 0.2
+      correlation_max_yaw_deg: 6.0
+      correlation_yaw_step_deg: 2.0
+      correlation_min_overlap: 0.15
       landscape_ambiguity_ratio: 1.2
       min_effective_slope: 0.035
       inflate_sigma_m: 100.0
