@@ -23,6 +23,7 @@ from .candidates import CentreIndex
 from ..verification.surface import Surface, build_surface
 from .matching import check_features, match_features
 from .prior_map import PriorMapSearch
+from ..verification.drift import horizontal_sigma
 from .verify import PairVerifier
 
 STAGES = ("embed", "candidates", "matching", "coarse", "gicp", "refine", "verification", "total")
@@ -161,7 +162,7 @@ class LoopClosureDetector:
         self.last_verdicts.append(v)
         if v.closure is None:
             return self._reject(t.id, n_matches, v.status, v.rms_before, v.rms_after, score)
-        if _sigma_xy(v.closure) > max_sigma_m:
+        if horizontal_sigma(v.closure.covariance) > max_sigma_m:
             return self._reject(t.id, n_matches, "degenerate", v.rms_before, v.rms_after, score)
         out.append(v.closure)
         self.stats.closures += 1
@@ -257,13 +258,14 @@ class LoopClosureDetector:
         for k, (n, tid, m) in enumerate(accepted):
             n, score = (n, float("nan")) if learned else (0, float(n))
             found = closures[n0:]
-            enough = len(found) >= limit and not (mc.prefer_strong and all(_sigma_xy(c) > weak for c in found))
+            all_weak = all(horizontal_sigma(c.covariance) > weak for c in found)
+            enough = len(found) >= limit and not (mc.prefer_strong and all_weak)
             if enough or k >= mc.max_registrations:
                 pool.append(("not_best", n, score, tid, m))
                 continue
             self._register(s, targets[tid], m, n, closures, score, **kw)
         if len(closures) - n0 > limit:  # all weak: the strongest stay
-            found = sorted(closures[n0:], key=_sigma_xy)
+            found = sorted(closures[n0:], key=lambda c: horizontal_sigma(c.covariance))
             closures[n0:] = found[:limit]
             for lc in found[limit:]:
                 self._demote(lc.target_id)
@@ -316,11 +318,6 @@ class LoopClosureDetector:
         st.prior_closures += len(out)
         self.prior.closures_found(s, out)
         return out
-
-
-def _sigma_xy(lc: LoopClosure) -> float:
-    """The larger horizontal 1-sigma of a closure's covariance (m)."""
-    return float(np.sqrt(max(np.linalg.eigvalsh(np.asarray(lc.covariance)[:2, :2]).max(), 0.0)))
 
 
 def _check_submap(s: Submap) -> None:

@@ -10,15 +10,13 @@ lock the prior-map search onto a wrong place.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ..config.detection import CandidateConfig
 from ..config.prior_map import PriorMapConfig
 from ..geometry import adjoint, inv, se3_delta
 from ..types import LoopClosure, Submap
-from ..verification.drift import DriftTrack, mahalanobis2
+from ..verification.drift import DriftTrack, horizontal_sigma, mahalanobis2
 from .candidates import CentreIndex
 
 
@@ -74,8 +72,7 @@ class PriorMapSearch:
 
     def candidates(self, T_map_s: np.ndarray, C: np.ndarray, c: CandidateConfig) -> list[int]:
         """Prior submaps whose centres lie within the base radius + search_sigmas x the horizontal 1-sigma."""
-        sig = math.sqrt(max(float(np.linalg.eigvalsh(C[:2, :2]).max()), 0.0))
-        return self._index.query(T_map_s[:2, 3], c.search_radius_base_m + c.search_sigmas * sig)
+        return self._index.query(T_map_s[:2, 3], c.search_radius_base_m + c.search_sigmas * horizontal_sigma(C))
 
     def closures_found(self, s: Submap, closures: list[LoopClosure]) -> None:
         """Update the relocalisation with the verified closures of ``s`` onto the prior maps."""

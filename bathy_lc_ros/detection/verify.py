@@ -26,7 +26,7 @@ from ..config.detection import DetectionConfig
 from ..config.drift import DriftConfig
 from ..geometry import inv, make_T, se3_delta, transform_points
 from ..types import LoopClosure, Submap
-from ..verification.drift import chi2_threshold, mahalanobis2
+from ..verification.drift import chi2_threshold, horizontal_sigma, mahalanobis2
 from ..verification.fit import FitScore, fit_score
 from ..verification.information import ConstraintInformation, constraint_information
 from ..verification.landscape import correlation_search, local_minima, shift_landscape
@@ -158,11 +158,10 @@ class PairVerifier:
         """Initial poses from the terrain-correlation peaks over the DR uncertainty (within the DR gate)."""
         v = self.cfg.verification
         t0 = time.perf_counter()
-        sigma_xy = math.sqrt(max(np.linalg.eigvalsh(C_dr[:2, :2]).max(), 0.0))
         turn = min(v.correlation_max_yaw_deg, 3.0 * math.degrees(math.sqrt(max(C_dr[5, 5], 0.0))))
-        if 3.0 * sigma_xy < self.cfg.registration.max_correspondence_distance_m and turn < 2.0:
+        if 3.0 * horizontal_sigma(C_dr) < self.cfg.registration.max_correspondence_distance_m and turn < 2.0:
             return []  # GICP from DR already starts within reach of every DR-plausible pose
-        reach = min(v.landscape_max_shift_m, 3.0 * sigma_xy + v.ambiguity_min_separation_m)
+        reach = self._reach(C_dr)
         n = int(math.ceil(turn / v.correlation_yaw_step_deg - 1e-9))
         yaws = v.correlation_yaw_step_deg * np.arange(-n, n + 1)
         gate = lambda T: mahalanobis2(se3_delta(T_prior, T), C_dr) <= self.gate  # noqa: E731
@@ -171,6 +170,11 @@ class PairVerifier:
         self._t("coarse", t0)
         return [(f"correlation{k}", p.T_target_source) for k, p in enumerate(peaks)
                 if p.contrast >= v.correlation_min_contrast]  # else no shift stands out: a flat bed
+
+    def _reach(self, C_dr: np.ndarray) -> float:
+        """Largest shift a terrain-correlation landscape searches: 3 DR sigmas + the separation, capped."""
+        v = self.cfg.verification
+        return min(v.landscape_max_shift_m, 3.0 * horizontal_sigma(C_dr) + v.ambiguity_min_separation_m)
 
     def _decide(self, s, t, hyps, coarse_status, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface) -> Verdict:
         """The best converged, DR-plausible hypothesis, then :meth:`_accept`; or why there is none."""
@@ -206,7 +210,10 @@ class PairVerifier:
         cfg, v, cc = self.cfg, self.cfg.verification, self.cfg.consistency
         T = best.reg.T_target_source
         searched = best.origin.startswith(("correlation", "landscape"))  # the best of many peaks
-        if best.fit.overlap < max(self._min_overlap, v.correlation_min_fit_overlap * len(Pfit) * searched):
+        min_overlap = self._min_overlap
+        if searched:
+            min_overlap = max(min_overlap, v.correlation_min_fit_overlap * len(Pfit))
+        if best.fit.overlap < min_overlap:
             return Verdict("too_few_overlap_cells", None, best, hyps, None)
         before = fit_score(surface, Pfit, T_prior, v.fit_tau_m, v.fit_max_dist_m)
         if cc.require_improvement and before.overlap >= self._min_overlap and not best.fit.cost < before.cost:
@@ -313,8 +320,7 @@ class PairVerifier:
                 and h.fit.overlap >= min_overlap and self._distinct(best, h.reg.T_target_source, info)]
         if v.landscape_alternatives > 0:
             T = best.reg.T_target_source
-            sig = math.sqrt(max(np.linalg.eigvalsh(C_dr[:2, :2]).max(), 0.0))
-            reach = min(v.landscape_max_shift_m, 3.0 * sig + v.ambiguity_min_separation_m)
+            reach = self._reach(C_dr)
             if reach > v.ambiguity_min_separation_m:
                 land = shift_landscape(Pt, transform_points(T, Ps), v.landscape_cell_m, reach)
                 j0, i0 = len(land.shifts_y) // 2, len(land.shifts_x) // 2

@@ -93,6 +93,11 @@ def mahalanobis2(delta: np.ndarray, cov: np.ndarray) -> float:
         return float(delta @ np.linalg.pinv(cov) @ delta)
 
 
+def horizontal_sigma(cov: np.ndarray) -> float:
+    """The larger horizontal 1-sigma (m) of a (6, 6) pose covariance (x y first)."""
+    return float(math.sqrt(max(float(np.linalg.eigvalsh(np.asarray(cov, dtype=float)[:2, :2]).max()), 0.0)))
+
+
 def chi2_threshold(dof: int, level: float) -> float:
     """Chi-square quantile (scipy) for a gate at confidence ``level``."""
     from scipy.stats import chi2

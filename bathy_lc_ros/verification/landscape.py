@@ -127,7 +127,7 @@ def correlation_search(target_points: np.ndarray, source_points: np.ndarray, T_t
     A shift counts only where at least ``min_overlap_fraction`` of the smaller cloud's cells overlap (the search
     starts far from the answer, so zero shift is no reference). ``plausible(T (4, 4)) -> bool`` filters the peaks
     (e.g. the DR gate). What it gives GICP is a basin, not a verified pose: periodic and flat seabed give several."""
-    from ..geometry import make_T, transform_points
+    from ..geometry import make_T, rot_z, transform_points
 
     A = np.asarray(target_points, dtype=float)
     B0 = transform_points(np.asarray(T_target_source, dtype=float), np.asarray(source_points, dtype=float))
@@ -135,8 +135,7 @@ def correlation_search(target_points: np.ndarray, source_points: np.ndarray, T_t
     c = B0[:, :2].mean(0)
     found: list[CorrelationPeak] = []
     for yaw in yaws_deg:
-        a = np.radians(yaw)
-        R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        R = rot_z(np.radians(yaw))
         T_turn = make_T(R, np.r_[c - R[:2, :2] @ c, 0.0])
         land = shift_landscape(A, transform_points(T_turn, B0), cell_m, max_shift_m, min_overlap_cells=need)
         if not np.isfinite(land.cost).any():
