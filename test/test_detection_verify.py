@@ -112,3 +112,41 @@ def test_weak_closures_must_be_unique_by_a_wider_margin():
     assert not v.ambiguous(weak, None, float("nan"))
     assert v.ambiguous(strong, None, 1.5, strict=True)  # found by the correlation search: the wider margin too
     assert v.ambiguous(strong, object(), float("inf"))
+
+
+def shear(P, b):
+    """Submap points (N, 3) as DR builds them when a lateral drift of b rad per metre travelled (a current the DVL
+    does not see) bends the track: (x, y) -> (x, y + b x), x forward. It flips sign with the heading."""
+    P = np.array(P, dtype=float, copy=True)
+    P[:, 1] += b * P[:, 0]
+    return P
+
+
+def test_submaps_sheared_by_a_current_pass_the_dr_gate_with_the_distortion_allowance():
+    """Opposite headings and a 2 deg world-fixed lateral drift: the target is sheared by +b, the source by -b, so
+    the best rigid fit turns ~2 deg from the truth, while DR's yaw is right (sigma 0.3 deg). Without the
+    allowance that fit is dr_implausible; with it, it is published with a covariance that holds the truth
+    (the common-shear refinement cannot explain the pair: its 22 % stretch, 12 m off, must not be published)."""
+    rng = np.random.default_rng(3)
+    b = np.radians(2.0)
+    T_t = geo.make_T(geo.rot_z(0.2), [0.0, 0.0, -30.0])
+    T_s = geo.make_T(geo.rot_z(0.2 + np.pi), [40.0, 15.0, -30.0])
+    Pt, Ps = shear(cloud(ROUGH, rng, T_t), b), shear(cloud(ROUGH, rng, T_s), -b)
+    t = Submap(0, 10**9, T_t, 0, 0, Pt.astype(np.float32), 0.0)
+    s = Submap(1, 2 * 10**9, geo.make_T(np.eye(3), [6.0, -4.0, 0.0]) @ T_s, 0, 0, Ps.astype(np.float32), 3000.0)
+    T_true = geo.inv(T_t) @ T_s
+    C = np.diag([10.0 ** 2, 10.0 ** 2, 1.0, 1e-4, 1e-4, np.radians(0.3) ** 2])
+
+    def run(**kw):
+        cfg = DetectionConfig(verification=VerificationConfig(**kw))
+        return PairVerifier(cfg).verify(s, t, None, 0, C, build_surface(Pt))
+    off = run(dr_gate_distortion=False)
+    assert off.status == "dr_implausible", off.status
+    assert geo.pose_error(off.best.reg.T_target_source, T_true)[1] > 1.5  # the rigid fit's yaw error
+    on = run()
+    assert on.status == "closure", on.status
+    err_m, err_deg = geo.pose_error(on.closure.T_target_source, T_true)
+    assert err_m < 1.5 and err_deg < 2.5, (err_m, err_deg)
+    delta = geo.se3_delta(on.closure.T_target_source, T_true)
+    assert delta @ np.linalg.solve(on.closure.covariance, delta) < 12.6  # chi2(6) 95 %: the truth is inside
+    assert np.degrees(np.sqrt(on.closure.covariance[5, 5])) > 1.0  # the allowance, not the 0.3 deg of a clean fit

@@ -122,6 +122,10 @@ class VerificationConfig:
     dr_gate_level: float = param(0.999, min=0.5, max=0.999999, help="chi-square confidence of the DR gate: a "
                                  "closure whose T_target_source is further from the DR relative pose than this, "
                                  "under the drift model's DR covariance between the two submaps, is dr_implausible")
+    dr_gate_distortion: bool = param(True, help="the DR gate also allows the error a rigid fit makes between two "
+                                     "submaps sheared and stretched by DR (the distortion priors of "
+                                     "distortion_prior_factor: a yaw about the overlap and a translation): a DR "
+                                     "course bias turns the best rigid fit by about the bias")
     ransac_hypotheses: int = param(3, min=1, max=20, help="distinct RANSAC hypotheses refined by GICP (repetitive "
                                    "seabed gives several)")
     try_dr_prior: bool = param(True, help="also refine GICP from the DR relative pose (one more hypothesis)")

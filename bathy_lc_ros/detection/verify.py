@@ -28,7 +28,7 @@ from ..geometry import inv, make_T, se3_delta, transform_points
 from ..types import LoopClosure, Submap
 from ..verification.drift import chi2_threshold, horizontal_sigma, mahalanobis2
 from ..verification.fit import FitScore, fit_score
-from ..verification.information import ConstraintInformation, constraint_information
+from ..verification.information import ConstraintInformation, constraint_information, model_error_covariance
 from ..verification.landscape import correlation_search, local_minima, shift_landscape
 from ..verification.refine import refine_with_distortion, undistort
 from ..verification.surface import Surface, build_surface
@@ -80,6 +80,10 @@ class PairVerifier:
         # (sigma_trans, sigma_z, sigma_yaw_deg, sigma_roll_pitch_deg) at the overlap centroid
         self.model_error = (f * v.distortion_length_m, 0.1 * f * v.distortion_length_m, math.degrees(f),
                             0.1 * math.degrees(f))
+        # a pose the DR gate's distortion allowance let through: that allowance added
+        me, (shear, stretch) = self.model_error, self.distortion_sigmas
+        self._rigid_model_error = (math.hypot(me[0], stretch * v.distortion_length_m), me[1],
+                                   math.hypot(me[2], math.degrees(shear)), me[3])
         self.time_s = time_s if time_s is not None else {}
 
     def _t(self, key: str, t0: float) -> None:
@@ -119,8 +123,17 @@ class PairVerifier:
         self._t("gicp", t0)
         v = self.cfg.verification
         fit = fit_score(surface, Pfit, reg.T_target_source, v.fit_tau_m, v.fit_max_dist_m)
-        d2 = mahalanobis2(se3_delta(T_prior, reg.T_target_source), C_dr)
+        d2 = mahalanobis2(se3_delta(T_prior, reg.T_target_source), self._gate_cov(C_dr, fit.centroid))
         return Hypothesis(origin, T_init, reg, fit, d2)
+
+    def _gate_cov(self, C_dr: np.ndarray, centroid: np.ndarray) -> np.ndarray:
+        """The DR gate's covariance for a rigid fit whose overlap is centred at ``centroid`` (source frame): DR
+        plus the rigid fit's distortion error (the shear as a yaw about the overlap, the stretch over it)."""
+        if not self.cfg.verification.dr_gate_distortion or not np.all(np.isfinite(centroid)):
+            return C_dr
+        shear, stretch = self.distortion_sigmas
+        L = self.cfg.verification.distortion_length_m
+        return C_dr + model_error_covariance(centroid, stretch * L, 0.0, math.degrees(shear), 0.0)
 
     @staticmethod
     def _basin(origin: str) -> tuple[float, float]:
@@ -224,12 +237,19 @@ class PairVerifier:
             rf = refine_with_distortion(surface.points, surface.normals, Pfit, T, sigma_shear=self.distortion_sigmas[0],
                                         sigma_stretch=self.distortion_sigmas[1], tau=v.fit_tau_m,
                                         max_dist=v.fit_max_dist_m, sigma_n=max(best.fit.rms, 0.02))
-            if rf.inliers >= 12 and np.isfinite(rf.rms) and rf.rms <= 1.05 * best.fit.rms:
+            within_prior = (abs(rf.shear) <= 3.0 * self.distortion_sigmas[0]
+                            and abs(rf.stretch) <= 3.0 * self.distortion_sigmas[1])  # else it fits something else
+            if (rf.inliers >= 12 and np.isfinite(rf.rms) and rf.rms <= 1.05 * best.fit.rms and within_prior
+                    and mahalanobis2(se3_delta(T_prior, rf.T_target_source), self._gate_cov(
+                        C_dr, best.fit.centroid)) <= self.gate):
                 T_pub, dist = rf.T_target_source, self.distortion_sigmas
                 surf_pub = build_surface(undistort(surface.points, rf.shear, rf.stretch))
                 Pfit_pub = undistort(Pfit, rf.shear, rf.stretch)
             self._t("refine", t0)
-        info = self.information(surf_pub, Pfit_pub, T_pub, dist)
+        model_error = self.model_error
+        if mahalanobis2(se3_delta(T_prior, T_pub), C_dr) > self.gate:
+            model_error = self._rigid_model_error  # a pose only the gate's distortion allowance let through
+        info = self.information(surf_pub, Pfit_pub, T_pub, dist, model_error)
         if info is None:
             return Verdict("too_few_overlap_cells", None, best, hyps, None)
         if self.degenerate(info):
@@ -253,16 +273,18 @@ class PairVerifier:
         return Verdict("closure", lc, best, hyps, info, before.rms, best.fit.rms, None, land_ratio)
 
     def information(self, surface: Surface, Pfit: np.ndarray, T_target_source: np.ndarray,
-                    distortion_sigmas: tuple[float, float] | None = None) -> ConstraintInformation | None:
+                    distortion_sigmas: tuple[float, float] | None = None,
+                    model_error: tuple[float, float, float, float] | None = None) -> ConstraintInformation | None:
         """The published covariance and degeneracy of a registration at ``T_target_source`` (None: too few
-        residuals); ``Pfit``: the source points fitted (every other one)."""
+        residuals); ``Pfit``: the source points fitted (every other one); ``model_error``: instead of the default
+        (sigma_trans, sigma_z, sigma_yaw_deg, sigma_rp_deg) at the overlap centroid."""
         v, rc = self.cfg.verification, self.cfg.registration
         return constraint_information(surface, Pfit, T_target_source, max_dist=v.fit_max_dist_m, tau=v.fit_tau_m,
                                       scale=v.covariance_scale, min_effective_slope=v.min_effective_slope,
                                       inflate_sigma_m=v.inflate_sigma_m, weak_sigma_scale=v.weak_sigma_scale,
                                       inflate_below_slope=v.inflate_below_slope,
                                       weak_ramp_slope=v.weak_ramp_slope, floor_trans_m=rc.cov_floor_trans_m,
-                                      floor_rot_deg=rc.cov_floor_rot_deg, model_error=self.model_error,
+                                      floor_rot_deg=rc.cov_floor_rot_deg, model_error=model_error or self.model_error,
                                       distortion_sigmas=distortion_sigmas, cluster_m=v.cluster_m)
 
     def degenerate(self, info: ConstraintInformation) -> bool:

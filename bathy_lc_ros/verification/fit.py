@@ -21,6 +21,7 @@ class FitScore(NamedTuple):
     rms: float  # RMS of the inlier residuals (|r| < tau), m
     inlier_fraction: float  # of the overlapping points
     overlap: int  # source points with a target point within max_dist
+    centroid: np.ndarray  # (3,) mean of the overlapping source points, source frame (nan: no overlap)
 
 
 def fit_score(surface: Surface, source_points: np.ndarray, T_target_source: np.ndarray, tau: float = 1.0,
@@ -30,8 +31,9 @@ def fit_score(surface: Surface, source_points: np.ndarray, T_target_source: np.n
     res = point_to_plane(surface, Q, max_dist)
     n = len(res.r)
     if n == 0:
-        return FitScore(float("nan"), float("nan"), 0.0, 0)
+        return FitScore(float("nan"), float("nan"), 0.0, 0, np.full(3, np.nan))
     r2 = res.r ** 2
     inl = r2 < tau * tau
     rms = float(np.sqrt(r2[inl].mean())) if inl.any() else float("nan")
-    return FitScore(float(np.minimum(r2, tau * tau).mean()), rms, float(inl.mean()), n)
+    c = np.asarray(source_points, dtype=float)[res.matched].mean(axis=0)
+    return FitScore(float(np.minimum(r2, tau * tau).mean()), rms, float(inl.mean()), n, c)

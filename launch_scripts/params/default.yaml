@@ -104,6 +104,7 @@
         require_improvement: true
       verification:
         dr_gate_level: 0.999
+        dr_gate_distortion: true
         ransac_hypotheses: 3
         try_dr_prior: true
         fit_tau_m: 1.0
