@@ -369,14 +369,16 @@ def _replay_paper_graph(cfg: BackendConfig, drift=None) -> tuple[PoseGraph, np.n
 
 def test_paper_scale_graph_keeps_every_closure_with_qr(caplog):
     """Regression: with Cholesky, iSAM2 hit 'indeterminant linear system' from submap 829 on and dropped 29 of
-    52 correct closures; QR (the default) keeps all 52 and agrees with batch LM."""
-    with caplog.at_level(logging.ERROR, logger="bathy_lc_ros.backend"):
-        g, ok = _replay_paper_graph(BackendConfig())
-    assert ok.all() and len(ok) == 52 and g.stats["update_failures"] == 0
-    assert _max_shift(g.optimized_poses(), g.batch_optimize()) < 0.05
-    # the DR noise of the time (sigma = 2 % x segment length at 50 m spacing, as a random walk at 1 km)
+    52 correct closures; QR (the default) keeps all 52 and agrees with batch LM. Both with the back-end of the time
+    (no DR bias; its custom factors make this replay 9x slower, and they are tested against batch LM on small
+    graphs) and its DR noise (sigma = 2 % x segment length at 50 m spacing, as a random walk at 1 km)."""
     from bathy_lc_ros.config.drift import DriftConfig
     then = DriftConfig(horizontal_fraction=0.02 * 50 / np.sqrt(50 * 1000), vertical_fraction=0.002 * 50 / np.sqrt(
         50 * 1000), yaw_deg=0.02 * 50 * np.sqrt(1000 / 50), roll_pitch_deg=0.002 * 50 * np.sqrt(1000 / 50))
-    chol, ok_chol = _replay_paper_graph(BackendConfig(factorization="CHOLESKY"), then)
+    with caplog.at_level(logging.ERROR, logger="bathy_lc_ros.backend"):
+        g, ok = _replay_paper_graph(BackendConfig(dr_bias=False), then)
+    assert BackendConfig().factorization == "QR"
+    assert ok.all() and len(ok) == 52 and g.stats["update_failures"] == 0
+    assert _max_shift(g.optimized_poses(), g.batch_optimize()) < 0.05
+    chol, ok_chol = _replay_paper_graph(BackendConfig(factorization="CHOLESKY", dr_bias=False), then)
     assert chol.stats["update_failures"] > 0 and not ok_chol.all()  # the failure this guards against
