@@ -124,8 +124,10 @@ class VerificationConfig:
                                  "under the drift model's DR covariance between the two submaps, is dr_implausible")
     dr_gate_distortion: bool = param(True, help="the DR gate also allows the error a rigid fit makes between two "
                                      "submaps sheared and stretched by DR (the distortion priors of "
-                                     "distortion_prior_factor: a yaw about the overlap and a translation): a DR "
-                                     "course bias turns the best rigid fit by about the bias")
+                                     "distortion_prior_factor: a yaw about the overlap and a translation), once "
+                                     "no hypothesis of the pair passed without it: a drift fixed in the world (a "
+                                     "current) shears submaps of opposite headings oppositely and turns the best "
+                                     "rigid fit by about the shear")
     ransac_hypotheses: int = param(3, min=1, max=20, help="distinct RANSAC hypotheses refined by GICP (repetitive "
                                    "seabed gives several)")
     try_dr_prior: bool = param(True, help="also refine GICP from the DR relative pose (one more hypothesis)")
@@ -222,6 +224,11 @@ class VerificationConfig:
                                     "(verification/refine.py); the published pose is the undistorted one")
     distortion_prior_factor: float = param(2.0, min=0.0, help="prior sigmas of that refinement: shear = factor x "
                                            "drift.horizontal_fraction (rad), stretch = half of it")
+    distortion_max_sigmas: float = param(5.0, min=0.0, help="a refinement whose shear or stretch lies beyond this "
+                                         "many prior sigmas fits something else and is not used. Measured "
+                                         "(SIMULATION, weak_nav: 5x the drift the model assumes): right ones at "
+                                         "3.0-3.2 sigma of stretch; the current-sheared pair of "
+                                         "test_detection_verify at 22")
     cluster_m: float = param(10.0, min=0.0, help="published covariance: cluster-robust (sandwich) over xy cells "
                              "of this size: residuals within a cell may be correlated (depth drift, tide, roll: a "
                              "smooth vertical misfit becomes a horizontal error over low slopes); 0 = independent")

@@ -47,6 +47,7 @@ class Hypothesis(NamedTuple):
     reg: Registration
     fit: FitScore
     dr_d2: float  # Mahalanobis^2 of the refined pose against the DR relative pose
+    dr_d2_distorted: float = float("nan")  # the same with the rigid fit's distortion error (dr_gate_distortion)
 
 
 class Verdict(NamedTuple):
@@ -85,6 +86,7 @@ class PairVerifier:
         self._rigid_model_error = (math.hypot(me[0], stretch * v.distortion_length_m), me[1],
                                    math.hypot(me[2], math.degrees(shear)), me[3])
         self.time_s = time_s if time_s is not None else {}
+        self._pair, self._distorted = None, False  # per pair: GICP's prepared clouds, the gate in use
 
     def _t(self, key: str, t0: float) -> None:
         self.time_s[key] = self.time_s.get(key, 0.0) + time.perf_counter() - t0
@@ -123,13 +125,24 @@ class PairVerifier:
         self._t("gicp", t0)
         v = self.cfg.verification
         fit = fit_score(surface, Pfit, reg.T_target_source, v.fit_tau_m, v.fit_max_dist_m)
-        d2 = mahalanobis2(se3_delta(T_prior, reg.T_target_source), self._gate_cov(C_dr, fit.centroid))
-        return Hypothesis(origin, T_init, reg, fit, d2)
+        delta = se3_delta(T_prior, reg.T_target_source)
+        d2 = mahalanobis2(delta, C_dr)
+        d2_dist = mahalanobis2(delta, self._gate_cov(C_dr, fit.centroid)) if v.dr_gate_distortion else d2
+        return Hypothesis(origin, T_init, reg, fit, d2, d2_dist)
+
+    def _gate_at(self, C_dr: np.ndarray, centroid: np.ndarray) -> np.ndarray:
+        """The DR gate's covariance in use for this pair (see :meth:`_plausible`)."""
+        return self._gate_cov(C_dr, centroid) if self._distorted else C_dr
+
+    def _plausible(self, h: Hypothesis) -> bool:
+        """Inside the DR gate: DR's covariance alone, or with the distortion allowance once no hypothesis of the
+        pair passed without it (``self._distorted``)."""
+        return (h.dr_d2_distorted if self._distorted else h.dr_d2) <= self.gate
 
     def _gate_cov(self, C_dr: np.ndarray, centroid: np.ndarray) -> np.ndarray:
-        """The DR gate's covariance for a rigid fit whose overlap is centred at ``centroid`` (source frame): DR
-        plus the rigid fit's distortion error (the shear as a yaw about the overlap, the stretch over it)."""
-        if not self.cfg.verification.dr_gate_distortion or not np.all(np.isfinite(centroid)):
+        """The DR gate's covariance with the distortion allowance, for a rigid fit whose overlap is centred at
+        ``centroid`` (source frame): DR plus the shear as a yaw about the overlap and the stretch over it."""
+        if not np.all(np.isfinite(centroid)):
             return C_dr
         shear, stretch = self.distortion_sigmas
         L = self.cfg.verification.distortion_length_m
@@ -146,7 +159,7 @@ class PairVerifier:
         v = self.cfg.verification
         T_prior = inv(t.T_odom_submap) @ s.T_odom_submap
         Ps, Pt = np.asarray(s.points, dtype=float), np.asarray(t.points, dtype=float)
-        self._pair = None
+        self._pair, self._distorted = None, False
         Pfit = Ps[::2]
         self._min_overlap = max(int(v.min_overlap_fraction * len(Pfit)), 12)
         inits, coarse_status = self._coarse(s, t, m, T_prior)
@@ -199,7 +212,13 @@ class PairVerifier:
         if not ok:
             self._t("verification", t0)
             return Verdict("gicp_not_converged", None, None, hyps, None)
-        plausible = [h for h in ok if h.dr_d2 <= self.gate]
+        self._distorted = False
+        plausible = [h for h in ok if self._plausible(h)]
+        if not plausible and self.cfg.verification.dr_gate_distortion:
+            # DR alone explains none: a rigid fit of two DR-distorted submaps may be off by the shear (a current);
+            # from here on (the best and its rivals alike) the gate allows that
+            self._distorted = True
+            plausible = [h for h in ok if self._plausible(h)]
         if not plausible:
             self._t("verification", t0)
             return Verdict("dr_implausible", None, min(ok, key=lambda h: h.fit.cost), hyps, None)
@@ -237,11 +256,12 @@ class PairVerifier:
             rf = refine_with_distortion(surface.points, surface.normals, Pfit, T, sigma_shear=self.distortion_sigmas[0],
                                         sigma_stretch=self.distortion_sigmas[1], tau=v.fit_tau_m,
                                         max_dist=v.fit_max_dist_m, sigma_n=max(best.fit.rms, 0.02))
-            within_prior = (abs(rf.shear) <= 3.0 * self.distortion_sigmas[0]
-                            and abs(rf.stretch) <= 3.0 * self.distortion_sigmas[1])  # else it fits something else
+            k = v.distortion_max_sigmas
+            within_prior = (abs(rf.shear) <= k * self.distortion_sigmas[0]
+                            and abs(rf.stretch) <= k * self.distortion_sigmas[1])  # else it fits something else
             if (rf.inliers >= 12 and np.isfinite(rf.rms) and rf.rms <= 1.05 * best.fit.rms and within_prior
                     and mahalanobis2(se3_delta(T_prior, rf.T_target_source), self._gate_cov(
-                        C_dr, best.fit.centroid)) <= self.gate):
+                        C_dr, best.fit.centroid)) <= self.gate):  # it undoes (some of) the distortion
                 T_pub, dist = rf.T_target_source, self.distortion_sigmas
                 surf_pub = build_surface(undistort(surface.points, rf.shear, rf.stretch))
                 Pfit_pub = undistort(Pfit, rf.shear, rf.stretch)
@@ -314,7 +334,7 @@ class PairVerifier:
             return False
         Ps, Pt = np.asarray(s.points, dtype=float), np.asarray(t.points, dtype=float)
         Pfit = Ps[::2]
-        self._pair, self._min_overlap = None, max(int(v.min_overlap_fraction * len(Pfit)), 12)
+        self._pair, self._min_overlap, self._distorted = None, max(int(v.min_overlap_fraction * len(Pfit)), 12), False
         T_prior = inv(t.T_odom_submap) @ s.T_odom_submap
         T = np.asarray(T_target_source, dtype=float)
         fit = fit_score(surface, Pfit, T, v.fit_tau_m, v.fit_max_dist_m)
@@ -338,7 +358,7 @@ class PairVerifier:
         limit = best.fit.cost * v.ambiguity_cost_ratio
         min_overlap = 0.5 * min(self._min_overlap, best.fit.overlap)  # a shifted pose overlaps less
         land_ratio = float("nan")
-        pool = [h for h in hyps if h is not best and h.reg.num_inliers >= 6 and h.dr_d2 <= self.gate
+        pool = [h for h in hyps if h is not best and h.reg.num_inliers >= 6 and self._plausible(h)
                 and h.fit.overlap >= min_overlap and self._distinct(best, h.reg.T_target_source, info)]
         if v.landscape_alternatives > 0:
             T = best.reg.T_target_source
@@ -350,7 +370,8 @@ class PairVerifier:
 
                 def plausible(d):
                     Td = make_T(t=[d[0], d[1], 0.0]) @ T
-                    return mahalanobis2(se3_delta(T_prior, Td), C_dr) <= self.gate and self._distinct(best, Td, info)
+                    return (mahalanobis2(se3_delta(T_prior, Td), self._gate_at(C_dr, best.fit.centroid)) <= self.gate
+                            and self._distinct(best, Td, info))
 
                 alts = local_minima(land, v.ambiguity_min_separation_m, 3.0 * c0 + 1e-3,
                                     limit=v.landscape_alternatives, plausible=plausible) if np.isfinite(c0) else []
@@ -361,7 +382,7 @@ class PairVerifier:
                         if any(_close(T0, h.reg.T_target_source, 2.0, 2.0) for h in pool):
                             continue
                         h = self._refine(f"landscape{k}", T0, Ps, Pt, Pfit, surface, T_prior, C_dr)
-                        if (h.reg.num_inliers >= 6 and h.dr_d2 <= self.gate and h.fit.overlap >= min_overlap
+                        if (h.reg.num_inliers >= 6 and self._plausible(h) and h.fit.overlap >= min_overlap
                                 and self._distinct(best, h.reg.T_target_source, info)):
                             pool.append(h)
                         hyps.append(h)
