@@ -150,3 +150,31 @@ def test_submaps_sheared_by_a_current_pass_the_dr_gate_with_the_distortion_allow
     delta = geo.se3_delta(on.closure.T_target_source, T_true)
     assert delta @ np.linalg.solve(on.closure.covariance, delta) < 12.6  # chi2(6) 95 %: the truth is inside
     assert np.degrees(np.sqrt(on.closure.covariance[5, 5])) > 1.0  # the allowance, not the 0.3 deg of a clean fit
+
+
+def test_distortion_allowance_only_when_dr_alone_explains_no_hypothesis(monkeypatch):
+    """Pure logic of _decide: the best fit among the hypotheses DR alone explains; only when there is none, the
+    allowance's Mahalanobis^2 counts, and from then on for the rivals too (``_plausible``)."""
+    from bathy_lc_ros.detection.registration import Registration
+    from bathy_lc_ros.detection.verify import Hypothesis, Verdict
+    from bathy_lc_ros.verification.fit import FitScore
+
+    v = PairVerifier(DetectionConfig())
+    seen = []
+    monkeypatch.setattr(v, "_accept", lambda s, t, best, hyps, *a: seen.append(
+        (best.origin, v._distorted, [h.origin for h in hyps if v._plausible(h)])) or Verdict("closure", None, best,
+                                                                                            hyps, None))
+
+    def h(origin, cost, d2, d2_dist):
+        reg = Registration(np.eye(4), True, 1.0, 0.1, 100, 5, np.eye(6), np.eye(6))
+        return Hypothesis(origin, np.eye(4), reg, FitScore(cost, 0.2, 0.9, 500, np.zeros(3)), d2, d2_dist)
+    g = v.gate
+    nominal, wide, out = h("dr", 0.06, g - 1, g - 2), h("ransac0", 0.04, g + 9, g - 5), h("ransac1", 0.01, 99, 98)
+    v._decide(None, None, [nominal, wide, out], "ransac_failed", 0, None, None, None, None, None, None)
+    assert seen[-1] == ("dr", False, ["dr"])  # the better-fitting one only the allowance explains is no rival
+    v._decide(None, None, [wide, out], "ransac_failed", 0, None, None, None, None, None, None)
+    assert seen[-1] == ("ransac0", True, ["ransac0"])
+    assert v._decide(None, None, [out], "ransac_failed", 0, None, None, None, None, None, None).status \
+        == "dr_implausible"
+    off = PairVerifier(DetectionConfig(verification=VerificationConfig(dr_gate_distortion=False)))
+    assert off._decide(None, None, [wide, out], "x", 0, None, None, None, None, None, None).status == "dr_implausible"
