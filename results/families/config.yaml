@@ -101,6 +101,7 @@ pipeline:
       require_improvement: true
     verification:
       dr_gate_level: 0.999
+      dr_gate_distortion: true
       ransac_hypotheses: 3
       try_dr_prior: true
       fit_tau_m: 1.0
@@ -132,6 +133,7 @@ pipeline:
       distortion_factor: 0.5
       distortion_refine: true
       distortion_prior_factor: 2.0
+      distortion_max_sigmas: 5.0
       cluster_m: 10.0
       covariance_scale: 1.0
     seed: 0
