@@ -1,0 +1,3 @@
+pipeline:
+  embedding:
+    weights: results/training/domain_rand_scratch/best_e18.safetensors
