@@ -125,9 +125,9 @@ class VerificationConfig:
     dr_gate_distortion: bool = param(True, help="the DR gate also allows the error a rigid fit makes between two "
                                      "submaps sheared and stretched by DR (the distortion priors of "
                                      "distortion_prior_factor: a yaw about the overlap and a translation), once "
-                                     "no hypothesis of the pair passed without it: a drift fixed in the world (a "
-                                     "current) shears submaps of opposite headings oppositely and turns the best "
-                                     "rigid fit by about the shear")
+                                     "no hypothesis of the pair passed without it: DR bends submaps of different "
+                                     "headings differently (e.g. a current shears opposite lines oppositely), so "
+                                     "the best rigid fit can turn while the compass yaw is right")
     ransac_hypotheses: int = param(3, min=1, max=20, help="distinct RANSAC hypotheses refined by GICP (repetitive "
                                    "seabed gives several)")
     try_dr_prior: bool = param(True, help="also refine GICP from the DR relative pose (one more hypothesis)")
