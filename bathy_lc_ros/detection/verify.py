@@ -81,10 +81,11 @@ class PairVerifier:
         # (sigma_trans, sigma_z, sigma_yaw_deg, sigma_roll_pitch_deg) at the overlap centroid
         self.model_error = (f * v.distortion_length_m, 0.1 * f * v.distortion_length_m, math.degrees(f),
                             0.1 * math.degrees(f))
-        # a pose the DR gate's distortion allowance let through: that allowance added
-        me, (shear, stretch) = self.model_error, self.distortion_sigmas
-        self._rigid_model_error = (math.hypot(me[0], stretch * v.distortion_length_m), me[1],
-                                   math.hypot(me[2], math.degrees(shear)), me[3])
+        # the DR gate's distortion allowance, the same terms: the shear prior as a yaw, the stretch over the length
+        shear, stretch = self.distortion_sigmas
+        self._allowance = (stretch * v.distortion_length_m, 0.0, math.degrees(shear), 0.0)
+        # a pose only that allowance let through carries it in its model error
+        self._rigid_model_error = tuple(math.hypot(a, b) for a, b in zip(self.model_error, self._allowance))
         self.time_s = time_s if time_s is not None else {}
         self._pair, self._distorted = None, False  # per pair: GICP's prepared clouds, the gate in use
 
@@ -144,9 +145,7 @@ class PairVerifier:
         ``centroid`` (source frame): DR plus the shear as a yaw about the overlap and the stretch over it."""
         if not np.all(np.isfinite(centroid)):
             return C_dr
-        shear, stretch = self.distortion_sigmas
-        L = self.cfg.verification.distortion_length_m
-        return C_dr + model_error_covariance(centroid, stretch * L, 0.0, math.degrees(shear), 0.0)
+        return C_dr + model_error_covariance(centroid, *self._allowance)
 
     @staticmethod
     def _basin(origin: str) -> tuple[float, float]:
