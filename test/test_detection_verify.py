@@ -178,3 +178,34 @@ def test_distortion_allowance_only_when_dr_alone_explains_no_hypothesis(monkeypa
         == "dr_implausible"
     off = PairVerifier(DetectionConfig(verification=VerificationConfig(dr_gate_distortion=False)))
     assert off._decide(None, None, [wide, out], "x", 0, None, None, None, None, None, None).status == "dr_implausible"
+
+
+def test_on_a_noisy_flat_seabed_a_rival_that_fits_worse_beyond_chance_is_no_rival():
+    """The flat family's seabed (decimetre micro-relief, simulated terrain) under 0.15 m MBES noise: every pose's
+    fit cost is mostly noise, so a landscape minimum 10+ m away fits within 1.41 x the best cost, inside the 1.5
+    ratio; over the points both overlap it fits worse by 7.5 standard errors (ambiguity_min_z: 5), so the true
+    closure is published (and stays ambiguous on the ratio alone)."""
+    from bathy_lc_ros.config.sim import TerrainConfig
+    from bathy_lc_ros.sim.terrain import generate_terrain
+    from test_verification_registration import cloud
+    ter = generate_terrain(TerrainConfig(families=("plain", "fractal"), weights=(1.0, 0.05), mean_depth_m=0.0,
+                                         regional_slope_deg=0.0), (-150, 200, -150, 200), np.random.default_rng(7))
+    rng = np.random.default_rng(4)
+    T_t = geo.make_T(geo.rot_z(0.2), [0.0, 0.0, -30.0])
+    T_s = geo.make_T(geo.rot_z(1.1), [40.0, 15.0, -30.0])
+    Pt, Ps = cloud(ter.height, rng, T_t, noise=0.15), cloud(ter.height, rng, T_s, noise=0.15)
+    a = rng.random() * 2 * np.pi
+    E = geo.make_T(geo.rot_z(np.radians(0.3)), [5.0 * np.cos(a), 5.0 * np.sin(a), 0.0])
+    t = Submap(0, 10**9, T_t, 0, 0, Pt.astype(np.float32), 0.0)
+    s = Submap(1, 2 * 10**9, E @ T_s, 0, 0, Ps.astype(np.float32), 3000.0)
+    T_true = geo.inv(T_t) @ T_s
+    ratio_only = verify(s, t, None, 8.0, ambiguity_min_z=0.0)
+    assert ratio_only.status == "ambiguous" and ratio_only.rival is not None
+    assert ratio_only.rival.fit.cost < 1.5 * ratio_only.best.fit.cost
+    assert np.linalg.norm(ratio_only.rival.reg.T_target_source[:2, 3] - T_true[:2, 3]) > 10.0
+    v = verify(s, t, None, 8.0)
+    assert v.status == "closure", v.status
+    err_m, err_deg = geo.pose_error(v.closure.T_target_source, T_true)
+    assert err_m < 2.0 and err_deg < 1.0  # the project's "correct": 2 m / 2 deg
+    delta = geo.se3_delta(v.closure.T_target_source, T_true)
+    assert delta @ np.linalg.solve(v.closure.covariance, delta) < 12.6  # chi2(6) 95 %: a covariance that says so

@@ -7,7 +7,7 @@ import pytest
 
 from bathy_lc_ros import geometry as geo
 from bathy_lc_ros.detection.consistency import consistency_rms
-from bathy_lc_ros.verification.fit import fit_score
+from bathy_lc_ros.verification.fit import fit_difference, fit_score
 from bathy_lc_ros.verification.information import constraint_information
 from bathy_lc_ros.verification.landscape import correlation_search, local_minima, shift_landscape
 from bathy_lc_ros.verification.refine import refine_with_distortion, undistort
@@ -49,6 +49,46 @@ def test_fit_cost_tells_half_a_metre_from_none_where_gridded_heights_cannot():
     grid1 = consistency_rms(A, geo.transform_points(geo.make_T(t=[0.5, 0, 0]), B), 2.0, 1).rms
     assert at_truth.rms < 0.1 and off.cost > 1.8 * at_truth.cost  # noise 0.07 m vs 0.5 m x the RMS slope
     assert grid0 > 2 * at_truth.rms and grid1 < 1.25 * grid0, (grid0, grid1)  # the gridded measure barely moves
+
+
+def naive_fit_difference(S, P, T_a, T_b, tau, max_dist, cluster_m):
+    """Reference twin of fit_difference: brute-force nearest target point, Python loops over the cells."""
+    def e(T):
+        Q = geo.transform_points(T, P)
+        d = np.linalg.norm(Q[:, None, :] - S.points[None, :, :], axis=2)
+        j = d.argmin(1)
+        r = np.einsum("ni,ni->n", Q - S.points[j], S.normals[j])
+        return np.where(d[np.arange(len(P)), j] <= max_dist, np.minimum(r * r, tau * tau), np.nan)
+    ea, eb = e(T_a), e(T_b)
+    both = ~np.isnan(ea) & ~np.isnan(eb)
+    d = (eb - ea)[both]
+    cells = {}
+    for p, x in zip(P[both], d):
+        cells.setdefault((int(np.floor(p[0] / cluster_m)), int(np.floor(p[1] / cluster_m))), []).append(x)
+    mean = d.mean()
+    se = np.sqrt(sum(sum(x - mean for x in v) ** 2 for v in cells.values())) / len(d)
+    return mean, se, len(d)
+
+
+def test_fit_difference_matches_its_naive_twin_and_its_z_is_calibrated():
+    """Against a brute-force twin (values to 1e-9); under the null (horizontal shifts of a noisy plane fit equally
+    well) z is about standard normal over seeds; half a metre on rough seabed is far beyond chance."""
+    rng = np.random.default_rng(0)
+    A, B = cloud(ROUGH, rng, n=3000), cloud(ROUGH, rng, n=1500)
+    S = build_surface(A)
+    T_b = geo.make_T(geo.rot_z(0.01), [0.5, -0.3, 0.0])
+    d = fit_difference(S, B, np.eye(4), T_b, 1.0, 3.0, 10.0)
+    mean, se, n = naive_fit_difference(S, B, np.eye(4), T_b, 1.0, 3.0, 10.0)
+    assert d.n == n > 1000 and abs(d.mean - mean) < 1e-9 and abs(d.se - se) < 1e-9
+    assert d.z > 10  # 0.5 m off on rough seabed
+    zs = []
+    for seed in range(20):
+        r = np.random.default_rng(100 + seed)
+        P = cloud(lambda x, y: 0.0 * x, r, noise=0.15)
+        S, Q = build_surface(P[::2]), P[1::2]
+        zs.append(fit_difference(S, Q, geo.make_T(t=[10.0, 0, 0]), geo.make_T(t=[0, 10.0, 0]), 1.0, 3.0, 10.0).z)
+    zs = np.asarray(zs)
+    assert abs(zs.mean()) < 0.7 and 0.5 < zs.std() < 1.6, zs.round(2)
 
 
 def test_covariance_is_consistent_for_independent_noise_nees_near_6():

@@ -140,6 +140,14 @@ class VerificationConfig:
                             "hypotheses, GICP from DR, terrain-correlation minima) that pass the DR gate")
     ambiguity_cost_ratio: float = param(1.5, min=1.0, help="ambiguous when a distinct alternative's fit cost is "
                                         "below this times the best one's")
+    ambiguity_min_z: float = param(5.0, min=0.0, help="an alternative within ambiguity_cost_ratio is still no rival "
+                                   "when it fits worse beyond chance: its per-point fit cost exceeds the best pose's, "
+                                   "over the points both overlap, by this many cluster-robust standard errors "
+                                   "(verification/fit.py fit_difference). On a flat, noisy seabed every pose's cost is "
+                                   "mostly sensor noise, so no alternative reaches the ratio. Measured (SIMULATION, "
+                                   "flat and trench seeds 0-1): GICP-refined rivals 7-120 m off at ratios 1.2-1.5 "
+                                   "and z 2-10 of best poses within 2 m; wrong best poses z < 0, sand-wave ones up to "
+                                   "5.2 (the landscape tests still hold those); 0 = the ratio alone")
     ambiguity_min_separation_m: float = param(3.0, min=0.0, help="an alternative is distinct when it is this far "
                                               "from the best pose and outside its published covariance (chi-square "
                                               "at dr_gate_level)")

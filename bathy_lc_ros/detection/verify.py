@@ -7,7 +7,8 @@ The accepted pose is the best-fitting one (point-to-plane fit cost, verification
 and pass the DR-uncertainty gate; it must then
 1. fit better than DR does (``no_improvement``) over enough overlap (``too_few_overlap_cells``);
 2. constrain at least one horizontal direction (``degenerate``); weak directions get an inflated covariance;
-3. have no distinct alternative that fits nearly as well (``ambiguous``): the other hypotheses, plus GICP from
+3. have no distinct alternative that fits nearly as well, i.e. within ``ambiguity_cost_ratio`` and not worse beyond
+   chance (``ambiguity_min_z``) (``ambiguous``): the other hypotheses, plus GICP from
    the minima of the terrain-correlation landscape (periodic seabed: one wavelength away; along a crest); a
    weak closure (horizontal sigma above ``weak_closure_sigma_m``) or one found by a correlation search must
    beat every such minimum by ``weak_landscape_ratio``. When such an alternative fits better than the best
@@ -27,7 +28,7 @@ from ..config.drift import DriftConfig
 from ..geometry import inv, make_T, se3_delta, transform_points
 from ..types import LoopClosure, Submap
 from ..verification.drift import chi2_threshold, horizontal_sigma, mahalanobis2
-from ..verification.fit import FitScore, fit_score
+from ..verification.fit import FitScore, fit_difference, fit_score
 from ..verification.information import ConstraintInformation, constraint_information, model_error_covariance
 from ..verification.landscape import correlation_search, local_minima, shift_landscape
 from ..verification.refine import refine_with_distortion, undistort
@@ -385,5 +386,15 @@ class PairVerifier:
                                 and self._distinct(best, h.reg.T_target_source, info)):
                             pool.append(h)
                         hyps.append(h)
-        rivals = [h for h in pool if h.fit.cost <= limit]
+        rivals = [h for h in pool if h.fit.cost <= limit and not self._worse_beyond_chance(best, h, Pfit, surface)]
         return (min(rivals, key=lambda h: h.fit.cost) if rivals else None), land_ratio
+
+    def _worse_beyond_chance(self, best: Hypothesis, other: Hypothesis, Pfit: np.ndarray, surface: Surface) -> bool:
+        """``other`` fits worse than ``best`` by at least ambiguity_min_z cluster-robust standard errors over the
+        points both overlap (never when it fits better, or when ambiguity_min_z is 0)."""
+        v = self.cfg.verification
+        if v.ambiguity_min_z <= 0 or not other.fit.cost > best.fit.cost:
+            return False
+        d = fit_difference(surface, Pfit, best.reg.T_target_source, other.reg.T_target_source, v.fit_tau_m,
+                           v.fit_max_dist_m, v.cluster_m)
+        return bool(d.n >= self._min_overlap and d.z >= v.ambiguity_min_z)

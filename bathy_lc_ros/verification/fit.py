@@ -37,3 +37,42 @@ def fit_score(surface: Surface, source_points: np.ndarray, T_target_source: np.n
     rms = float(np.sqrt(r2[inl].mean())) if inl.any() else float("nan")
     c = np.asarray(source_points, dtype=float)[res.matched].mean(axis=0)
     return FitScore(float(np.minimum(r2, tau * tau).mean()), rms, float(inl.mean()), n, c)
+
+
+class FitDifference(NamedTuple):
+    mean: float  # m^2: mean over the common overlap of min(r_b^2, tau^2) - min(r_a^2, tau^2) (> 0: b fits worse)
+    se: float  # m^2: its cluster-robust standard error (xy cells of cluster_m, source frame)
+    n: int  # source points overlapping the target at both poses
+
+    @property
+    def z(self) -> float:
+        """mean / se: how many standard errors pose b fits worse than pose a (nan: no common overlap)."""
+        return self.mean / self.se if self.n and self.se > 0 else float("nan")
+
+
+def fit_difference(surface: Surface, source_points: np.ndarray, T_a: np.ndarray, T_b: np.ndarray, tau: float = 1.0,
+                   max_dist: float = 3.0, cluster_m: float = 10.0) -> FitDifference:
+    """Paired comparison of two poses of one source (N, 3, source frame) against one target surface: per source
+    point the truncated squared point-to-plane residual at ``T_b`` minus that at ``T_a``, over the points that
+    overlap at both. Residuals within an xy cell of ``cluster_m`` may be correlated (a smooth misfit), cells are
+    taken as independent: the standard error sums each cell's deviation first. On a noisy, low-relief seabed the
+    cost of every pose is mostly sensor noise, so a ratio of costs says little; this says whether b is worse
+    beyond chance."""
+    P = np.asarray(source_points, dtype=float)
+    ra = point_to_plane(surface, transform_points(np.asarray(T_a, dtype=float), P), max_dist)
+    rb = point_to_plane(surface, transform_points(np.asarray(T_b, dtype=float), P), max_dist)
+    ea, eb = np.full(len(P), np.nan), np.full(len(P), np.nan)
+    ea[ra.matched] = np.minimum(ra.r ** 2, tau * tau)
+    eb[rb.matched] = np.minimum(rb.r ** 2, tau * tau)
+    both = ra.matched & rb.matched
+    n = int(both.sum())
+    if n < 2:
+        return FitDifference(float("nan"), float("nan"), n)
+    d = eb[both] - ea[both]
+    mean = float(d.mean())
+    if cluster_m > 0:
+        _, cell = np.unique(np.floor(P[both, :2] / cluster_m).astype(np.int64), axis=0, return_inverse=True)
+        dev = np.bincount(cell.reshape(-1), weights=d - mean)
+    else:
+        dev = d - mean
+    return FitDifference(mean, float(np.sqrt(np.sum(dev ** 2))) / n, n)
