@@ -145,9 +145,10 @@ class VerificationConfig:
                                    "over the points both overlap, by this many cluster-robust standard errors "
                                    "(verification/fit.py fit_difference). On a flat, noisy seabed every pose's cost is "
                                    "mostly sensor noise, so no alternative reaches the ratio. Measured (SIMULATION, "
-                                   "flat and trench seeds 0-1): GICP-refined rivals 7-120 m off at ratios 1.2-1.5 "
-                                   "and z 2-10 of best poses within 2 m; wrong best poses z < 0, sand-wave ones up to "
-                                   "5.2 (the landscape tests still hold those); 0 = the ratio alone")
+                                   "flat seed 0, trench seed 1): rivals 7-120 m off at ratios 1.2-1.5 and z 2-10 "
+                                   "where the best pose was within 2 m (58 of 84 at z >= 5), z <= 3.8 where it was "
+                                   "over 2.3 m off; sand waves up to 5.2 (the landscape tests still hold those); "
+                                   "0 = the ratio alone")
     ambiguity_min_separation_m: float = param(3.0, min=0.0, help="an alternative is distinct when it is this far "
                                               "from the best pose and outside its published covariance (chi-square "
                                               "at dr_gate_level)")
