@@ -109,6 +109,7 @@ pipeline:
       min_overlap_fraction: 0.1
       ambiguity: true
       ambiguity_cost_ratio: 1.5
+      ambiguity_min_z: 5.0
       ambiguity_min_separation_m: 3.0
       landscape_cell_m: 2.0
       landscape_max_shift_m: 100.0
