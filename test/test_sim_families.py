@@ -1,5 +1,6 @@
 """Hard seabeds: sand waves with varying wavelength and megaripples, a straight trench, a pipeline, and the presets
 built on them (sandwaves, flat, trench, weak_nav): measured from the generated height fields and missions."""
+import dataclasses
 import hashlib
 import math
 
@@ -16,7 +17,7 @@ from bathy_lc_ros.sim.terrain import generate_terrain
 from bathy_lc_ros.sim.terrain_features import axis_crosses_rectangle
 
 DEPTH = 150.0
-NEW_PRESETS = ("sandwaves", "flat", "trench", "weak_nav", "low_relief")
+NEW_PRESETS = ("sandwaves", "flat", "trench", "weak_nav", "low_relief", "noisy_mbes")
 
 
 def _terrain(families, size=(800.0, 600.0), seed=0, res=1.0, **kw):
@@ -275,6 +276,10 @@ def test_preset_drift_and_geometry():
     assert sw.dr.heading_rw_deg_per_sqrt_h > demo.dr.heading_rw_deg_per_sqrt_h
     assert np.hypot(*sw.dr.velocity_bias_mps) > np.hypot(*demo.dr.velocity_bias_mps)
     assert get_preset("flat").dr == get_preset("trench").dr == demo.dr
+    lr, nm = get_preset("low_relief"), get_preset("noisy_mbes")
+    assert (nm.terrain, nm.survey, nm.dr) == (lr.terrain, lr.survey, lr.dr)
+    assert (nm.mbes.range_noise_m, nm.mbes.range_noise_frac) == (2 * lr.mbes.range_noise_m, 2 * lr.mbes.range_noise_frac)
+    assert dataclasses.replace(nm.mbes, range_noise_m=lr.mbes.range_noise_m, range_noise_frac=lr.mbes.range_noise_frac) == lr.mbes
     wn = get_preset("weak_nav")
     assert wn.terrain == demo.terrain and wn.survey == demo.survey and wn.mbes == demo.mbes
     for key in ("heading_bias_deg", "heading_rw_deg_per_sqrt_h", "velocity_scale_error"):

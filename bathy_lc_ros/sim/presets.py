@@ -49,6 +49,10 @@ regional slope included. Seeds 0 / 1 / 2:
     velocity bias (15, -10) mm/s): revisit 48 / 33 / 70 m off (median; max 143 / 60 / 167 m) vs the demo's
     9.7 / 6.5 / 13.9 m (max 29 / 12 / 33 m), 5.0x; final error 155 / 64 / 177 m. Terrain as demo: relief
     46 / 63 / 51 m, depth 566-629 m.
+``noisy_mbes`` - a mis-specified sensor: ``low_relief`` with twice the MBES range noise (0.10 m + 0.2 % of range,
+    times the incidence gain: ~0.4-0.8 m at the outer beams at 130 m depth, older or poorly calibrated multibeams).
+    Terrain, survey and DR as ``low_relief``. The verifier's slope and sigma thresholds were measured at the
+    simulator's noise; here its covariance is over-confident (docs/verification.md, "Known limit").
 """
 from __future__ import annotations
 
@@ -123,6 +127,15 @@ PRESETS.update({
                               fractal_rms_m=0.8, fractal_beta=3.0),
         survey=_DEMO.survey, mbes=_DEMO.mbes, dr=_DEMO.dr,
     ),
+    "noisy_mbes": SimConfig(
+        name="noisy_mbes",
+        terrain=TerrainConfig(families=("fractal",), mean_depth_m=130.0, regional_slope_deg=0.1,
+                              fractal_rms_m=0.8, fractal_beta=3.0),
+        survey=_DEMO.survey,
+        mbes=dataclasses.replace(_DEMO.mbes, range_noise_m=2 * _DEMO.mbes.range_noise_m,
+                                 range_noise_frac=2 * _DEMO.mbes.range_noise_frac),
+        dr=_DEMO.dr,
+    ),
     "weak_nav": SimConfig(
         name="weak_nav",
         survey=_DEMO.survey, mbes=_DEMO.mbes,
@@ -145,6 +158,7 @@ DESCRIPTIONS: dict[str, str] = {
     "low_relief": "demo survey over a 130 m deep, low-relief seabed (~2 m within a 200 m submap) "
                   "with the rough, short-wavelength texture of real survey DEMs (spectral slope 3.0)",
     "weak_nav": "demo survey and terrain with 5x the demo's DR drift: large search region for loop closures",
+    "noisy_mbes": "low_relief with twice the MBES range noise: a multibeam noisier than the verifier was measured at",
 }
 
 
