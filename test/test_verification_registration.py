@@ -280,3 +280,48 @@ def test_cluster_robust_covariance_covers_a_smooth_vertical_misfit_on_low_relief
         n_rob.append(float(xi @ np.linalg.solve(robust.covariance, xi)))
         assert np.all(np.linalg.eigvalsh(robust.covariance - indep.covariance) > -1e-9)  # never more certain
     assert np.mean(n_ind) > 12.0 and np.mean(n_rob) < 9.0, (np.mean(n_ind), np.mean(n_rob))  # 19 vs 2.3 here
+
+
+def test_normal_noise_information_matches_a_monte_carlo_twin():
+    """The closed form of E[dJ^T dJ] for tangent tilts of variance tilt_var / 2 per direction, against sampling."""
+    from bathy_lc_ros.verification.information import normal_noise_information
+    rng = np.random.default_rng(3)
+    P = rng.normal(0, 30, (5, 3))
+    m = rng.normal(0, 0.05, (5, 3)) + [0, 0, 1]
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    v = rng.uniform(0.001, 0.01, 5)
+    N = normal_noise_information(P, m, v)
+    S = np.zeros((6, 6))
+    draws = 40000
+    for p, mi, vi in zip(P, m, v):
+        a = np.cross(mi, [1.0, 0, 0]); a /= np.linalg.norm(a); b = np.cross(mi, a)  # tangent basis
+        g = rng.normal(0, np.sqrt(vi / 2), (draws, 2))
+        dm = g[:, :1] * a + g[:, 1:] * b
+        dJ = np.hstack([dm, np.cross(p, dm)])
+        S += dJ.T @ dJ / draws
+    np.testing.assert_allclose(N, S, atol=0.03 * np.abs(S).max())
+
+
+def test_debiased_normals_give_the_relief_s_information_whatever_the_noise():
+    """Gentle relief (slopes ~0.02-0.03) under 0.05 m and 0.2 m noise. With the 12-neighbour normals the effective
+    horizontal slopes grow with the noise (tilt that is noise, not relief); with 32-neighbour normals and their
+    noise taken out (info_k) they stay near those of the exact normals (the relief's gradient), at both noises."""
+    f = lambda x, y: 0.6 * np.sin(x / 23.0) + 0.5 * np.cos(y / 19.0 + 0.4)  # noqa: E731
+    def grad_normals(P):
+        gx, gy = 0.6 / 23.0 * np.cos(P[:, 0] / 23.0), -0.5 / 19.0 * np.sin(P[:, 1] / 19.0 + 0.4)
+        n = np.c_[-gx, -gy, np.ones(len(P))]
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+    out = {}
+    for noise in (0.05, 0.2):
+        rng = np.random.default_rng(11)
+        A, B = cloud(f, rng, noise=noise), cloud(f, rng, noise=noise)
+        S = build_surface(A)
+        exact = S._replace(normals=grad_normals(A))
+        slope = lambda surf, k: constraint_information(surf, B[::2], np.eye(4), info_k=k).effective_slopes[:3]  # noqa: E731
+        out[noise] = (slope(S, 0), slope(S, 32), slope(exact, 0))
+    for noise, (raw, debiased, ref) in out.items():
+        np.testing.assert_allclose(debiased, ref, rtol=0.1, err_msg=f"noise {noise}")
+    assert out[0.2][0][0] > 1.8 * out[0.2][2][0]  # raw 12-neighbour slopes at 0.2 m: mostly noise
+    assert out[0.2][1][0] < 1.3 * out[0.05][1][0]  # debiased: about the same at both noises
+    ci = constraint_information(S, B[::2], np.eye(4), info_k=32, distortion_sigmas=(0.02, 0.01), cluster_m=10.0)
+    assert np.all(np.isfinite(ci.covariance)) and np.linalg.eigvalsh(ci.covariance).min() > 0  # with distortion too

@@ -238,6 +238,17 @@ class VerificationConfig:
                                          "(SIMULATION, weak_nav: 5x the drift the model assumes): right ones at "
                                          "3.0-3.2 sigma of stretch; the current-sheared pair of "
                                          "test_detection_verify at 22")
+    information_normals_k: int = param(0, min=0, max=128, help="> 0: the published covariance and the effective "
+                                       "slopes use normals from this many neighbours, with the information their "
+                                       "own noise adds taken out (errors in variables, verification/information.py); "
+                                       "0: the fit surface's 12-neighbour normals, with which every slope and "
+                                       "sigma threshold here was measured. Measured (SIMULATION, low relief): the "
+                                       "RMS tilt of 12-neighbour normals is mostly MBES noise (0.048 at the "
+                                       "simulator's noise, 0.078 at twice it, vs 0.026-0.028 debiased at 32 at "
+                                       "both), so at higher noise the covariance is over-confident (noisy_mbes: "
+                                       "NEES 7-11). Not on by default until those thresholds are re-measured: on, as "
+                                       "they are, low_relief seed 0 recall 0.78 -> 0.53 and noisy_mbes 0 closures "
+                                       "(both: degenerate), no wrong closure")
     cluster_m: float = param(10.0, min=0.0, help="published covariance: cluster-robust (sandwich) over xy cells "
                              "of this size: residuals within a cell may be correlated (depth drift, tide, roll: a "
                              "smooth vertical misfit becomes a horizontal error over low slopes); 0 = independent")

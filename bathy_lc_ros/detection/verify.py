@@ -305,7 +305,8 @@ class PairVerifier:
                                       inflate_below_slope=v.inflate_below_slope,
                                       weak_ramp_slope=v.weak_ramp_slope, floor_trans_m=rc.cov_floor_trans_m,
                                       floor_rot_deg=rc.cov_floor_rot_deg, model_error=model_error or self.model_error,
-                                      distortion_sigmas=distortion_sigmas, cluster_m=v.cluster_m)
+                                      distortion_sigmas=distortion_sigmas, cluster_m=v.cluster_m,
+                                      info_k=v.information_normals_k)
 
     def degenerate(self, info: ConstraintInformation) -> bool:
         """Too weak to publish: a horizontal sigma above max_horizontal_sigma_m or a yaw sigma above

@@ -14,6 +14,12 @@ sqrt(lambda / lambda_max) says how much the seabed's relief constrains it compar
 direction (the vertical, on any seabed). Flat seabed: x, y and yaw have effective slopes near 0; a trench or a
 pipeline: its axis. Weak directions get a variance of ``inflate_sigma`` squared, so a back-end cannot be pulled
 along them; a registration with no horizontal direction left is degenerate.
+
+The horizontal information comes from the normals' tilt; a normal estimated from a few noisy points tilts by
+noise too (on low relief that is most of a 12-neighbour normal's tilt), which reads as relief. With ``info_k`` the
+normals come from more neighbours and the expected part their noise adds to J^T J is taken out (errors in
+variables: :func:`normal_noise_information`): the effective slopes then match those of the exact normals whatever
+the noise (test-checked); off by default until the thresholds measured with the 12-neighbour normals are redone.
 """
 from __future__ import annotations
 
@@ -23,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..geometry import adjoint, make_T, transform_points
-from .surface import Surface, point_to_plane
+from .surface import Surface, point_to_plane, tangent_normals
 
 
 class ConstraintInformation(NamedTuple):
@@ -37,18 +43,36 @@ class ConstraintInformation(NamedTuple):
     horizontal_sigmas_m: np.ndarray  # (2,) ascending: sqrt of the eigenvalues of the (inflated) x-y block
 
 
+class ResidualTerms(NamedTuple):
+    r: np.ndarray  # (M,) point-to-plane residuals of the inliers, m
+    J: np.ndarray  # (M, 6 or 8) their Jacobians
+    P: np.ndarray  # (M, 3) the source points used (source frame)
+    m: np.ndarray  # (M, 3) the normals in the Jacobians, in the source frame (R^T n)
+    tilt_var: np.ndarray | None  # (M,) noise variance of those normals' tilt (info_k > 0), else None
+
+
 def residual_jacobians(surface: Surface, source_points: np.ndarray, T_target_source: np.ndarray,
                        max_dist: float, tau: float, distortion: bool = False
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Point-to-plane residuals r (M,), Jacobians J (M, 6) and the source points used (M, 3), inliers only.
     ``distortion``: two more Jacobian columns, for the along-track shear b and stretch k of both submaps
     (verification/refine.py), evaluated at b = k = 0 (the points are already undistorted)."""
+    t = residual_terms(surface, source_points, T_target_source, max_dist, tau, distortion)
+    return t.r, t.J, t.P
+
+
+def residual_terms(surface: Surface, source_points: np.ndarray, T_target_source: np.ndarray, max_dist: float,
+                   tau: float, distortion: bool = False, info_k: int = 0) -> ResidualTerms:
+    """:func:`residual_jacobians` with its normals; ``info_k`` > 0: the Jacobians use normals from ``info_k``
+    neighbours (surface.tangent_normals) and carry their tilt noise variance (residuals keep the surface's)."""
     T = np.asarray(T_target_source, dtype=float)
     P = np.asarray(source_points, dtype=float)
     res = point_to_plane(surface, transform_points(T, P), max_dist)
     P = P[res.matched]
     keep = np.abs(res.r) < tau
-    n = res.normals[keep]
+    n, tilt_var = res.normals[keep], None
+    if info_k > 0:
+        n, tilt_var = tangent_normals(surface, res.index[keep], info_k)
     m = n @ T[:3, :3]  # R^T n, as rows
     P = P[keep]
     J = np.hstack([m, np.cross(P, m)])
@@ -56,7 +80,37 @@ def residual_jacobians(surface: Surface, source_points: np.ndarray, T_target_sou
         xq = surface.points[res.index[keep], 0]
         xp = P[:, 0]
         J = np.hstack([J, (-xp * m[:, 1] + xq * n[:, 1])[:, None], (-xp * m[:, 0] + xq * n[:, 0])[:, None]])
-    return res.r[keep], J, P
+    return ResidualTerms(res.r[keep], J, P, m, tilt_var)
+
+
+def normal_noise_information(P: np.ndarray, m: np.ndarray, tilt_var: np.ndarray) -> np.ndarray:
+    """(6, 6) expected part of sum J^T J that the normals' own noise adds (errors in variables): per point, a tilt
+    dm of variance tilt_var / 2 in each tangent direction, E[dm dm^T] = tilt_var / 2 (I - m m^T), enters the
+    Jacobian [m, p x m] as [dm, p x dm]. Subtracted from J^T J it leaves what the seabed's relief constrains."""
+    P, m = np.asarray(P, dtype=float), np.asarray(m, dtype=float)
+    w = 0.5 * np.asarray(tilt_var, dtype=float)
+    G = w[:, None, None] * (np.eye(3)[None] - m[:, :, None] * m[:, None, :])  # (M, 3, 3)
+    X = np.zeros((len(P), 3, 3))  # [p]x, so that p x v = X v
+    X[:, 0, 1], X[:, 0, 2], X[:, 1, 0] = -P[:, 2], P[:, 1], P[:, 2]
+    X[:, 1, 2], X[:, 2, 0], X[:, 2, 1] = -P[:, 0], -P[:, 1], P[:, 0]
+    N = np.zeros((6, 6))
+    N[:3, :3] = G.sum(axis=0)
+    N[3:, :3] = np.einsum("nij,njk->ik", X, G)
+    N[:3, 3:] = N[3:, :3].T
+    N[3:, 3:] = np.einsum("nij,njk,nlk->il", X, G, X)
+    return N
+
+
+def _less(A: np.ndarray, N: np.ndarray, floor: float = 1e-3) -> np.ndarray:
+    """A - N kept positive definite: in A's whitened coordinates its eigenvalues are clipped at ``floor``, so no
+    direction keeps less than that fraction of its information (one that was all noise is left nearly
+    unconstrained, for the weak-direction logic to see; A's directions span metres and metre-radians alike)."""
+    lam, V = np.linalg.eigh(0.5 * (A + A.T))
+    lam = np.maximum(lam, lam.max() * 1e-14)
+    Wh = V / np.sqrt(lam)  # A^-1/2: Wh^T A Wh = I
+    mu, U = np.linalg.eigh(Wh.T @ (0.5 * ((A - N) + (A - N).T)) @ Wh)
+    B = (V * np.sqrt(lam)) @ U  # A^1/2 U
+    return (B * np.maximum(mu, floor)) @ B.T
 
 
 def cluster_meat(r: np.ndarray, J: np.ndarray, P: np.ndarray, cluster_m: float) -> np.ndarray:
@@ -101,7 +155,7 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
                            floor_trans_m: float = 0.0, floor_rot_deg: float = 0.0,
                            model_error: tuple[float, float, float, float] | None = None,
                            distortion_sigmas: tuple[float, float] | None = None,
-                           cluster_m: float = 0.0) -> ConstraintInformation | None:
+                           cluster_m: float = 0.0, info_k: int = 0) -> ConstraintInformation | None:
     """Covariance and degeneracy of a registration at its final pose; None with fewer than 12 residuals.
     ``model_error``: (sigma_trans_m, sigma_z_m, sigma_yaw_deg, sigma_rp_deg) of :func:`model_error_covariance`.
     ``distortion_sigmas``: (shear rad, stretch) priors of a distortion-aware refinement: the pose information is
@@ -113,21 +167,32 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
     data covariance scaled by ``weak_sigma_scale`` (sigma) as a whole: low relief still constrains the pose, the
     information is only less trustworthy there. ``weak_ramp_slope`` > ``min_effective_slope``: a registration whose
     weakest direction lies between the two is scaled too, from ``weak_sigma_scale`` at ``min_effective_slope`` down to
-    1 at ``weak_ramp_slope`` (log-linear), so the covariance does not jump at the threshold."""
-    r, J, P = residual_jacobians(surface, source_points, T_target_source, max_dist, tau, distortion_sigmas is not None)
+    1 at ``weak_ramp_slope`` (log-linear), so the covariance does not jump at the threshold. ``info_k`` > 0: the
+    Jacobians' normals from that many neighbours, and the information their own noise adds taken out
+    (:func:`normal_noise_information`); 0: the surface's normals as they are."""
+    t = residual_terms(surface, source_points, T_target_source, max_dist, tau, distortion_sigmas is not None, info_k)
+    r, J, P = t.r, t.J, t.P
     n = len(r)
     if n < 12:
         return None
     sigma2 = float(r @ r) / (n - J.shape[1])
     sigma2 = max(sigma2, 1e-8)
-    H = (J.T @ J) / sigma2
+    JtJ = J.T @ J
+    if t.tilt_var is not None:  # the pose block's noise part (that of the distortion columns is not modelled)
+        N = np.zeros_like(JtJ)
+        N[:6, :6] = normal_noise_information(P, t.m, t.tilt_var)
+        JtJ = _less(JtJ, N)
+    H = JtJ / sigma2
     # degeneracy from the data alone (rigid part): how the relief constrains each direction, with rotations about
     # the overlap's centroid c and scaled by its RMS radius L (a small overlap is not a degenerate seabed)
     c = P.mean(axis=0)
     Jc = np.hstack([J[:, :3], np.cross(P - c, J[:, :3])])
     L = float(np.sqrt(np.mean(np.sum((P[:, :2] - c[:2]) ** 2, axis=1)))) or 1.0
     D = np.array([1.0, 1.0, 1.0, L, L, L])  # scaled coordinates: rotations times the lever arm (metres)
-    Hs = (Jc.T @ Jc) / np.outer(D, D)
+    JctJc = Jc.T @ Jc
+    if t.tilt_var is not None:
+        JctJc = _less(JctJc, normal_noise_information(P - c, t.m, t.tilt_var))
+    Hs = JctJc / np.outer(D, D)
     lam, V = np.linalg.eigh(0.5 * (Hs + Hs.T))
     lam = np.maximum(lam, lam.max() * 1e-14)
     slopes = np.sqrt(lam / lam.max())

@@ -55,3 +55,21 @@ def point_to_plane(surface: Surface, Q: np.ndarray, max_dist: float) -> Residual
     n = surface.normals[i]
     r = np.einsum("ni,ni->n", Q[ok] - surface.points[i], n)
     return Residuals(r, ok, i, n)
+
+
+def tangent_normals(surface: Surface, index: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Normals at the surface points ``index`` (M,) from ``k`` neighbours, and the variance of their tilt that the
+    points' own noise causes (M,), summed over the two tangent directions: ~lambda_min / k * (1 / lambda_mid +
+    1 / lambda_max) for a PCA plane fit (noise variance ~lambda_min spread over k points of in-plane spreads
+    lambda_mid, lambda_max). On a noisy, low-relief seabed that variance is most of a k = 12 normal's tilt."""
+    idx = np.asarray(index, dtype=np.int64)
+    if len(idx) == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    k = int(min(max(k, 4), len(surface.points)))
+    _, nb = surface.tree.query(surface.points[idx], k=k)
+    Q = surface.points[nb] - surface.points[nb].mean(axis=1, keepdims=True)
+    lam, V = np.linalg.eigh(np.einsum("nki,nkj->nij", Q, Q) / k)
+    n = V[:, :, 0]
+    n *= np.where(n[:, 2:3] < 0, -1.0, 1.0)
+    tilt_var = lam[:, 0] / k * (1.0 / np.maximum(lam[:, 1], 1e-12) + 1.0 / np.maximum(lam[:, 2], 1e-12))
+    return n, tilt_var

@@ -138,6 +138,7 @@
         distortion_refine: true
         distortion_prior_factor: 2.0
         distortion_max_sigmas: 5.0
+        information_normals_k: 0
         cluster_m: 10.0
         covariance_scale: 1.0
       seed: 0
