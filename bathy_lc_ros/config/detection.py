@@ -248,7 +248,8 @@ class VerificationConfig:
                                        "both), so at higher noise the covariance is over-confident (noisy_mbes: "
                                        "NEES 7-11). Not on by default until those thresholds are re-measured: on, as "
                                        "they are, low_relief seed 0 recall 0.78 -> 0.53 and noisy_mbes 0 closures "
-                                       "(both: degenerate), no wrong closure")
+                                       "(both: degenerate), no wrong closure; and 32 neighbours smooth the sand waves' 8 m "
+                                       "megaripples away (docs/verification.md, Known limit)")
     cluster_m: float = param(10.0, min=0.0, help="published covariance: cluster-robust (sandwich) over xy cells "
                              "of this size: residuals within a cell may be correlated (depth drift, tide, roll: a "
                              "smooth vertical misfit becomes a horizontal error over low slopes); 0 = independent")
