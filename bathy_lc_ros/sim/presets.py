@@ -127,15 +127,6 @@ PRESETS.update({
                               fractal_rms_m=0.8, fractal_beta=3.0),
         survey=_DEMO.survey, mbes=_DEMO.mbes, dr=_DEMO.dr,
     ),
-    "noisy_mbes": SimConfig(
-        name="noisy_mbes",
-        terrain=TerrainConfig(families=("fractal",), mean_depth_m=130.0, regional_slope_deg=0.1,
-                              fractal_rms_m=0.8, fractal_beta=3.0),
-        survey=_DEMO.survey,
-        mbes=dataclasses.replace(_DEMO.mbes, range_noise_m=2 * _DEMO.mbes.range_noise_m,
-                                 range_noise_frac=2 * _DEMO.mbes.range_noise_frac),
-        dr=_DEMO.dr,
-    ),
     "weak_nav": SimConfig(
         name="weak_nav",
         survey=_DEMO.survey, mbes=_DEMO.mbes,
@@ -145,6 +136,9 @@ PRESETS.update({
                                velocity_bias_mps=tuple(5 * v for v in _DEMO.dr.velocity_bias_mps)),
     ),
 })
+_LOW = PRESETS["low_relief"]
+PRESETS["noisy_mbes"] = dataclasses.replace(_LOW, name="noisy_mbes", mbes=dataclasses.replace(
+    _LOW.mbes, range_noise_m=2 * _LOW.mbes.range_noise_m, range_noise_frac=2 * _LOW.mbes.range_noise_frac))
 
 
 DESCRIPTIONS: dict[str, str] = {

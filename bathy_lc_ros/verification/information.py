@@ -101,16 +101,22 @@ def normal_noise_information(P: np.ndarray, m: np.ndarray, tilt_var: np.ndarray)
     return N
 
 
+def _clip_whitened(A: np.ndarray, X: np.ndarray, floor: float, information: bool) -> np.ndarray:
+    """X with its eigenvalues in A's whitened coordinates (W^T A W = I, W = A^-1/2) clipped at ``floor``, mapped
+    back as an information (A^1/2 . A^1/2) or as a covariance (A^-1/2 . A^-1/2)."""
+    lam, V = np.linalg.eigh(0.5 * (A + A.T))
+    lam = np.maximum(lam, lam.max() * 1e-14)
+    Wh = V / np.sqrt(lam)  # A^-1/2
+    mu, U = np.linalg.eigh(Wh.T @ (0.5 * (X + X.T)) @ Wh)
+    B = ((V * np.sqrt(lam)) if information else Wh) @ U
+    return (B * np.maximum(mu, floor)) @ B.T
+
+
 def _less(A: np.ndarray, N: np.ndarray, floor: float = 1e-3) -> np.ndarray:
     """A - N kept positive definite: in A's whitened coordinates its eigenvalues are clipped at ``floor``, so no
     direction keeps less than that fraction of its information (one that was all noise is left nearly
     unconstrained, for the weak-direction logic to see; A's directions span metres and metre-radians alike)."""
-    lam, V = np.linalg.eigh(0.5 * (A + A.T))
-    lam = np.maximum(lam, lam.max() * 1e-14)
-    Wh = V / np.sqrt(lam)  # A^-1/2: Wh^T A Wh = I
-    mu, U = np.linalg.eigh(Wh.T @ (0.5 * ((A - N) + (A - N).T)) @ Wh)
-    B = (V * np.sqrt(lam)) @ U  # A^1/2 U
-    return (B * np.maximum(mu, floor)) @ B.T
+    return _clip_whitened(A, A - N, floor, information=True)
 
 
 def cluster_meat(r: np.ndarray, J: np.ndarray, P: np.ndarray, cluster_m: float) -> np.ndarray:
@@ -127,13 +133,7 @@ def cluster_meat(r: np.ndarray, J: np.ndarray, P: np.ndarray, cluster_m: float) 
 def sandwich(A: np.ndarray, M: np.ndarray) -> np.ndarray:
     """A^-1 M A^-1 (cluster-robust covariance), never below A^-1: in A-whitened coordinates the meat's eigenvalues
     are clipped at 1 (residuals smaller than the noise model by chance do not make the estimate more certain)."""
-    A = 0.5 * (A + A.T)
-    lam, V = np.linalg.eigh(A)
-    lam = np.maximum(lam, lam.max() * 1e-14)
-    Wh = V / np.sqrt(lam)  # A^-1/2
-    mu, U = np.linalg.eigh(Wh.T @ (0.5 * (M + M.T)) @ Wh)
-    B = Wh @ U
-    return (B * np.maximum(mu, 1.0)) @ B.T
+    return _clip_whitened(A, M, 1.0, information=False)
 
 
 def model_error_covariance(centroid: np.ndarray, sigma_trans_m: float, sigma_z_m: float, sigma_yaw_deg: float,

@@ -28,13 +28,19 @@ def build_surface(points: np.ndarray, k: int = 12) -> Surface:
         raise ValueError("points contain NaN or inf")
     tree = cKDTree(P)
     d, idx = tree.query(P, k=k)
-    Q = P[idx] - P[idx].mean(axis=1, keepdims=True)  # (N, k, 3)
-    C = np.einsum("nki,nkj->nij", Q, Q) / k
-    lam, V = np.linalg.eigh(C)  # ascending
-    n = V[:, :, 0]
-    n *= np.where(n[:, 2:3] < 0, -1.0, 1.0)
+    lam, n = _pca_planes(P[idx])
     planarity = 1.0 - lam[:, 0] / np.maximum(lam[:, 1], 1e-12)
     return Surface(P, n, np.clip(planarity, 0.0, 1.0), tree, float(np.median(d[:, 1])))
+
+
+def _pca_planes(N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Local planes of neighbourhoods ``N`` (M, k, 3): the covariance eigenvalues (M, 3, ascending) and the unit
+    normals (M, 3), z >= 0 (seabed faces up)."""
+    Q = N - N.mean(axis=1, keepdims=True)
+    lam, V = np.linalg.eigh(np.einsum("nki,nkj->nij", Q, Q) / N.shape[1])
+    n = V[:, :, 0]
+    n *= np.where(n[:, 2:3] < 0, -1.0, 1.0)
+    return lam, n
 
 
 class Residuals(NamedTuple):
@@ -67,9 +73,6 @@ def tangent_normals(surface: Surface, index: np.ndarray, k: int) -> tuple[np.nda
         return np.zeros((0, 3)), np.zeros(0)
     k = int(min(max(k, 4), len(surface.points)))
     _, nb = surface.tree.query(surface.points[idx], k=k)
-    Q = surface.points[nb] - surface.points[nb].mean(axis=1, keepdims=True)
-    lam, V = np.linalg.eigh(np.einsum("nki,nkj->nij", Q, Q) / k)
-    n = V[:, :, 0]
-    n *= np.where(n[:, 2:3] < 0, -1.0, 1.0)
+    lam, n = _pca_planes(surface.points[nb])
     tilt_var = lam[:, 0] / k * (1.0 / np.maximum(lam[:, 1], 1e-12) + 1.0 / np.maximum(lam[:, 2], 1e-12))
     return n, tilt_var
