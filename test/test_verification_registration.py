@@ -283,29 +283,60 @@ def test_cluster_robust_covariance_covers_a_smooth_vertical_misfit_on_low_relief
 
 
 def test_normal_noise_information_matches_a_monte_carlo_twin():
-    """The closed form of E[dJ^T dJ] for tangent tilts of variance tilt_var / 2 per direction, against sampling."""
-    from bathy_lc_ros.verification.information import normal_noise_information
+    """The closed form of E[dJ^T dJ] for tangent tilts of variance tilt_var / 2 per direction, against sampling,
+    for the pose columns and the distortion (shear, stretch) columns of a turned target."""
+    from bathy_lc_ros.geometry import rpy_to_R
+    from bathy_lc_ros.verification.information import jacobian_maps, normal_noise_information
     rng = np.random.default_rng(3)
     P = rng.normal(0, 30, (5, 3))
     m = rng.normal(0, 0.05, (5, 3)) + [0, 0, 1]
     m /= np.linalg.norm(m, axis=1, keepdims=True)
     v = rng.uniform(0.001, 0.01, 5)
-    N = normal_noise_information(P, m, v)
-    S = np.zeros((6, 6))
+    R = rpy_to_R(0.01, -0.02, 0.7)
+    xq = rng.normal(0, 40, 5)
+    N = normal_noise_information(jacobian_maps(P, R, xq), m, v)
+    S = np.zeros((8, 8))
     draws = 40000
-    for p, mi, vi in zip(P, m, v):
+    for p, mi, vi, x in zip(P, m, v, xq):
         a = np.cross(mi, [1.0, 0, 0]); a /= np.linalg.norm(a); b = np.cross(mi, a)  # tangent basis
         g = rng.normal(0, np.sqrt(vi / 2), (draws, 2))
         dm = g[:, :1] * a + g[:, 1:] * b
-        dJ = np.hstack([dm, np.cross(p, dm)])
+        dn = dm @ R.T  # the same tilt in the target frame
+        dJ = np.hstack([dm, np.cross(p, dm), (-p[0] * dm[:, 1] + x * dn[:, 1])[:, None],
+                        (-p[0] * dm[:, 0] + x * dn[:, 0])[:, None]])
         S += dJ.T @ dJ / draws
     np.testing.assert_allclose(N, S, atol=0.03 * np.abs(S).max())
+    np.testing.assert_allclose(N[:6, :6], normal_noise_information(jacobian_maps(P), m, v), atol=1e-12)
+
+
+def test_quadric_noise_matches_a_least_squares_twin_and_does_not_read_curvature_as_noise():
+    """Per-neighbourhood quadric residual variance against numpy's lstsq; on 8 m sand waves (0.15 m noise) its mean
+    is the noise's, where a plane's lambda_min (even with its k / (k - 3)) reads the crests' curvature as noise."""
+    from bathy_lc_ros.verification.surface import _pca_planes, _quadric_noise
+    rng = np.random.default_rng(5)
+    f = lambda x, y: 0.5 * np.sin(2 * np.pi * x / 8.0) + 0.002 * y  # noqa: E731
+    S = build_surface(cloud(f, rng, radius=60.0, noise=0.15))
+    _, nb = S.tree.query(S.points, k=12)
+    N = S.points[nb]
+    lam, n = _pca_planes(N)
+    q = _quadric_noise(N, n)
+    for i in range(0, len(N), 997):  # the naive twin
+        a = np.cross(n[i], [1.0, 0, 0] if abs(n[i, 0]) < 0.9 else [0, 1.0, 0]); a /= np.linalg.norm(a)
+        b = np.cross(n[i], a)
+        Q = N[i] - N[i].mean(axis=0)
+        u, v, w = Q @ a, Q @ b, Q @ n[i]
+        X = np.c_[np.ones(12), u, v, u * u, u * v, v * v]
+        rss = np.sum((w - X @ np.linalg.lstsq(X, w, rcond=None)[0]) ** 2)
+        assert q[i] == pytest.approx(rss / 6, rel=1e-6, abs=1e-12)
+    assert np.sqrt(q.mean()) == pytest.approx(0.15, rel=0.08)
+    assert np.sqrt(np.mean(lam[:, 0] * 12 / 9)) > 1.15 * 0.15  # the plane: curvature read as noise (0.185 m)
 
 
 def test_debiased_normals_give_the_relief_s_information_whatever_the_noise():
     """Gentle relief (slopes ~0.02-0.03) under 0.05 m and 0.2 m noise. With the 12-neighbour normals the effective
     horizontal slopes grow with the noise (tilt that is noise, not relief); with 32-neighbour normals and their
-    noise taken out (info_k) they stay near those of the exact normals (the relief's gradient), at both noises."""
+    noise taken out (info_k) they stay near those of the exact normals (the relief's gradient), at both noises; with
+    12-neighbour normals debiased too."""
     f = lambda x, y: 0.6 * np.sin(x / 23.0) + 0.5 * np.cos(y / 19.0 + 0.4)  # noqa: E731
     def grad_normals(P):
         gx, gy = 0.6 / 23.0 * np.cos(P[:, 0] / 23.0), -0.5 / 19.0 * np.sin(P[:, 1] / 19.0 + 0.4)
@@ -318,9 +349,13 @@ def test_debiased_normals_give_the_relief_s_information_whatever_the_noise():
         S = build_surface(A)
         exact = S._replace(normals=grad_normals(A))
         slope = lambda surf, k: constraint_information(surf, B[::2], np.eye(4), info_k=k).effective_slopes[:3]  # noqa: E731
-        out[noise] = (slope(S, 0), slope(S, 32), slope(exact, 0))
-    for noise, (raw, debiased, ref) in out.items():
+        out[noise] = (slope(S, 0), slope(S, 32), slope(exact, 0), slope(S, 12))
+    for noise, (raw, debiased, ref, debiased12) in out.items():
         np.testing.assert_allclose(debiased, ref, rtol=0.1, err_msg=f"noise {noise}")
+        # 12 neighbours (the fit surface's scale): the two weakest within 10 %, the third within 20 % (0.2 m noise:
+        # the quadric's 6 degrees of freedom under-read the noise a little)
+        np.testing.assert_allclose(debiased12[:2], ref[:2], rtol=0.1, err_msg=f"noise {noise}, 12 neighbours")
+        np.testing.assert_allclose(debiased12, ref, rtol=0.2, err_msg=f"noise {noise}, 12 neighbours")
     assert out[0.2][0][0] > 1.8 * out[0.2][2][0]  # raw 12-neighbour slopes at 0.2 m: mostly noise
     assert out[0.2][1][0] < 1.3 * out[0.05][1][0]  # debiased: about the same at both noises
     ci = constraint_information(S, B[::2], np.eye(4), info_k=32, distortion_sigmas=(0.02, 0.01), cluster_m=10.0)

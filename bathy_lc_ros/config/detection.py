@@ -240,16 +240,14 @@ class VerificationConfig:
                                          "test_detection_verify at 22")
     information_normals_k: int = param(0, min=0, max=128, help="> 0: the published covariance and the effective "
                                        "slopes use normals from this many neighbours, with the information their "
-                                       "own noise adds taken out (errors in variables, verification/information.py); "
-                                       "0: the fit surface's 12-neighbour normals, with which every slope and "
-                                       "sigma threshold here was measured. Measured (SIMULATION, low relief): the "
-                                       "RMS tilt of 12-neighbour normals is mostly MBES noise (0.048 at the "
-                                       "simulator's noise, 0.078 at twice it, vs 0.026-0.028 debiased at 32 at "
-                                       "both), so at higher noise the covariance is over-confident (noisy_mbes: "
-                                       "NEES 7-11). Not on by default until those thresholds are re-measured: on, as "
-                                       "they are, low_relief seed 0 recall 0.78 -> 0.53 and noisy_mbes 0 closures "
-                                       "(both: degenerate), no wrong closure; and 32 neighbours smooth the sand waves' 8 m "
-                                       "megaripples away (docs/verification.md, Known limit)")
+                                       "own noise adds taken out (errors in variables, noise from local quadrics, "
+                                       "verification/information.py); 0: the fit surface's 12-neighbour normals as "
+                                       "they are, with which every slope and sigma threshold here was measured. "
+                                       "Measured (SIMULATION): at 12 the covariance at the true pose is about "
+                                       "consistent at 1x and 2x MBES noise (horizontal NEES 1.5 / 1.8 of 2, vs 2.4 / "
+                                       "8.4 off), but published it makes the back-end's map worse (noisy_mbes seed 0 "
+                                       "6.55 -> 9.87 m, flat seed 0 12.64 -> 13.84 m): off until the DR bias's reach "
+                                       "is fixed (docs/verification.md, Known limit)")
     cluster_m: float = param(10.0, min=0.0, help="published covariance: cluster-robust (sandwich) over xy cells "
                              "of this size: residuals within a cell may be correlated (depth drift, tide, roll: a "
                              "smooth vertical misfit becomes a horizontal error over low slopes); 0 = independent")

@@ -17,9 +17,10 @@ along them; a registration with no horizontal direction left is degenerate.
 
 The horizontal information comes from the normals' tilt; a normal estimated from a few noisy points tilts by
 noise too (on low relief that is most of a 12-neighbour normal's tilt), which reads as relief. With ``info_k`` the
-normals come from more neighbours and the expected part their noise adds to J^T J is taken out (errors in
-variables: :func:`normal_noise_information`): the effective slopes then match those of the exact normals whatever
-the noise (test-checked); off by default until the thresholds measured with the 12-neighbour normals are redone.
+normals come from that many neighbours and the expected part their noise adds to J^T J is taken out (errors in
+variables: :func:`normal_noise_information`, the noise from local quadrics, the distortion columns included): the
+effective slopes then match those of the exact normals whatever the noise (test-checked at k = 12 and 32); off by
+default (docs/verification.md, Known limit).
 """
 from __future__ import annotations
 
@@ -49,6 +50,7 @@ class ResidualTerms(NamedTuple):
     P: np.ndarray  # (M, 3) the source points used (source frame)
     m: np.ndarray  # (M, 3) the normals in the Jacobians, in the source frame (R^T n)
     tilt_var: np.ndarray | None  # (M,) noise variance of those normals' tilt (info_k > 0), else None
+    A: np.ndarray  # (M, 3, 6 or 8) each Jacobian as a linear map of its normal: J_i = m_i^T A_i
 
 
 def residual_jacobians(surface: Surface, source_points: np.ndarray, T_target_source: np.ndarray,
@@ -59,6 +61,23 @@ def residual_jacobians(surface: Surface, source_points: np.ndarray, T_target_sou
     (verification/refine.py), evaluated at b = k = 0 (the points are already undistorted)."""
     t = residual_terms(surface, source_points, T_target_source, max_dist, tau, distortion)
     return t.r, t.J, t.P
+
+
+def jacobian_maps(P: np.ndarray, R: np.ndarray | None = None, xq: np.ndarray | None = None) -> np.ndarray:
+    """(M, 3, 6) maps A_i with [m, p x m] = m^T A_i (A = [I, [p]x^T]); with the target rotation ``R`` (3, 3) and the
+    matched target points' along-track x ``xq`` (M,): (M, 3, 8), the shear and stretch columns
+    -x_p m_y + x_q n_y and -x_p m_x + x_q n_x (n = R m) as well."""
+    P = np.asarray(P, dtype=float)
+    X = np.zeros((len(P), 3, 3))  # [p]x, so that p x v = X v
+    X[:, 0, 1], X[:, 0, 2], X[:, 1, 0] = -P[:, 2], P[:, 1], P[:, 2]
+    X[:, 1, 2], X[:, 2, 0], X[:, 2, 1] = -P[:, 0], -P[:, 1], P[:, 0]
+    A = np.concatenate([np.broadcast_to(np.eye(3), X.shape), np.transpose(X, (0, 2, 1))], axis=2)
+    if R is None:
+        return A
+    e = np.eye(3)
+    shear = -P[:, :1] * e[1] + xq[:, None] * R[1]  # (M, 3)
+    stretch = -P[:, :1] * e[0] + xq[:, None] * R[0]
+    return np.concatenate([A, shear[:, :, None], stretch[:, :, None]], axis=2)
 
 
 def residual_terms(surface: Surface, source_points: np.ndarray, T_target_source: np.ndarray, max_dist: float,
@@ -75,30 +94,20 @@ def residual_terms(surface: Surface, source_points: np.ndarray, T_target_source:
         n, tilt_var = tangent_normals(surface, res.index[keep], info_k)
     m = n @ T[:3, :3]  # R^T n, as rows
     P = P[keep]
-    J = np.hstack([m, np.cross(P, m)])
-    if distortion:
-        xq = surface.points[res.index[keep], 0]
-        xp = P[:, 0]
-        J = np.hstack([J, (-xp * m[:, 1] + xq * n[:, 1])[:, None], (-xp * m[:, 0] + xq * n[:, 0])[:, None]])
-    return ResidualTerms(res.r[keep], J, P, m, tilt_var)
+    A = jacobian_maps(P, T[:3, :3], surface.points[res.index[keep], 0]) if distortion else jacobian_maps(P)
+    J = np.einsum("ni,nic->nc", m, A)
+    return ResidualTerms(res.r[keep], J, P, m, tilt_var, A)
 
 
-def normal_noise_information(P: np.ndarray, m: np.ndarray, tilt_var: np.ndarray) -> np.ndarray:
-    """(6, 6) expected part of sum J^T J that the normals' own noise adds (errors in variables): per point, a tilt
+def normal_noise_information(A: np.ndarray, m: np.ndarray, tilt_var: np.ndarray) -> np.ndarray:
+    """(C, C) expected part of sum J^T J that the normals' own noise adds (errors in variables): per point, a tilt
     dm of variance tilt_var / 2 in each tangent direction, E[dm dm^T] = tilt_var / 2 (I - m m^T), enters the
-    Jacobian [m, p x m] as [dm, p x dm]. Subtracted from J^T J it leaves what the seabed's relief constrains."""
-    P, m = np.asarray(P, dtype=float), np.asarray(m, dtype=float)
+    Jacobian J = m^T A (``A``: (M, 3, C), :func:`jacobian_maps`) as dm^T A. Subtracted from J^T J it leaves what the
+    seabed's relief constrains."""
+    A, m = np.asarray(A, dtype=float), np.asarray(m, dtype=float)
     w = 0.5 * np.asarray(tilt_var, dtype=float)
     G = w[:, None, None] * (np.eye(3)[None] - m[:, :, None] * m[:, None, :])  # (M, 3, 3)
-    X = np.zeros((len(P), 3, 3))  # [p]x, so that p x v = X v
-    X[:, 0, 1], X[:, 0, 2], X[:, 1, 0] = -P[:, 2], P[:, 1], P[:, 2]
-    X[:, 1, 2], X[:, 2, 0], X[:, 2, 1] = -P[:, 0], -P[:, 1], P[:, 0]
-    N = np.zeros((6, 6))
-    N[:3, :3] = G.sum(axis=0)
-    N[3:, :3] = np.einsum("nij,njk->ik", X, G)
-    N[:3, 3:] = N[3:, :3].T
-    N[3:, 3:] = np.einsum("nij,njk,nlk->il", X, G, X)
-    return N
+    return np.einsum("nic,nij,njd->cd", A, G, A)
 
 
 def _clip_whitened(A: np.ndarray, X: np.ndarray, floor: float, information: bool) -> np.ndarray:
@@ -178,10 +187,8 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
     sigma2 = float(r @ r) / (n - J.shape[1])
     sigma2 = max(sigma2, 1e-8)
     JtJ = J.T @ J
-    if t.tilt_var is not None:  # the pose block's noise part (that of the distortion columns is not modelled)
-        N = np.zeros_like(JtJ)
-        N[:6, :6] = normal_noise_information(P, t.m, t.tilt_var)
-        JtJ = _less(JtJ, N)
+    if t.tilt_var is not None:  # the noise part, distortion columns included
+        JtJ = _less(JtJ, normal_noise_information(t.A, t.m, t.tilt_var))
     H = JtJ / sigma2
     # degeneracy from the data alone (rigid part): how the relief constrains each direction, with rotations about
     # the overlap's centroid c and scaled by its RMS radius L (a small overlap is not a degenerate seabed)
@@ -191,7 +198,7 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
     D = np.array([1.0, 1.0, 1.0, L, L, L])  # scaled coordinates: rotations times the lever arm (metres)
     JctJc = Jc.T @ Jc
     if t.tilt_var is not None:
-        JctJc = _less(JctJc, normal_noise_information(P - c, t.m, t.tilt_var))
+        JctJc = _less(JctJc, normal_noise_information(jacobian_maps(P - c), t.m, t.tilt_var))
     Hs = JctJc / np.outer(D, D)
     lam, V = np.linalg.eigh(0.5 * (Hs + Hs.T))
     lam = np.maximum(lam, lam.max() * 1e-14)

@@ -65,14 +65,37 @@ def point_to_plane(surface: Surface, Q: np.ndarray, max_dist: float) -> Residual
 
 def tangent_normals(surface: Surface, index: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Normals at the surface points ``index`` (M,) from ``k`` neighbours, and the variance of their tilt that the
-    points' own noise causes (M,), summed over the two tangent directions: ~lambda_min / k * (1 / lambda_mid +
-    1 / lambda_max) for a PCA plane fit (noise variance ~lambda_min spread over k points of in-plane spreads
-    lambda_mid, lambda_max). On a noisy, low-relief seabed that variance is most of a k = 12 normal's tilt."""
+    points' own noise causes (M,), summed over the two tangent directions: sigma^2 / k * (1 / lambda_mid +
+    1 / lambda_max) for a plane fit to k points of in-plane spreads lambda_mid, lambda_max. The noise variance
+    sigma^2 comes from a local quadric (k >= 10, :func:`_quadric_noise`): a plane's lambda_min reads the relief's
+    curvature as noise (sand-wave submaps: 0.20 m vs 0.135 m at k = 12, 0.35 m vs 0.20 m at k = 32; plain low relief
+    0.165 vs 0.163) and, by the plane's 3 degrees of freedom, under-reads the noise by k / (k - 3). On a noisy,
+    low-relief seabed the noise is most of a 12-neighbour normal's tilt."""
     idx = np.asarray(index, dtype=np.int64)
     if len(idx) == 0:
         return np.zeros((0, 3)), np.zeros(0)
-    k = int(min(max(k, 4), len(surface.points)))
+    k = int(min(max(k, 4), len(surface.points)))  # k > 3: a plane and its noise
     _, nb = surface.tree.query(surface.points[idx], k=k)
-    lam, n = _pca_planes(surface.points[nb])
-    tilt_var = lam[:, 0] / k * (1.0 / np.maximum(lam[:, 1], 1e-12) + 1.0 / np.maximum(lam[:, 2], 1e-12))
+    N = surface.points[nb]
+    lam, n = _pca_planes(N)
+    sigma2 = _quadric_noise(N, n) if k >= 10 else lam[:, 0] * k / (k - 3)
+    tilt_var = sigma2 / k * (1.0 / np.maximum(lam[:, 1], 1e-12) + 1.0 / np.maximum(lam[:, 2], 1e-12))
     return n, tilt_var
+
+
+def _quadric_noise(N: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Noise variance (M,) of neighbourhoods ``N`` (M, k, 3) about local quadrics: heights along the normals ``n``
+    (M, 3) fitted by a + b u + c v + d u^2 + e u v + f v^2 in the tangent plane; residual sum of squares / (k - 6).
+    Unlike a plane's lambda_min it does not read the relief's curvature within the neighbourhood as noise."""
+    k = N.shape[1]
+    a = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = np.cross(n, a)
+    Q = N - N.mean(axis=1, keepdims=True)
+    u, v, w = (np.einsum("nki,ni->nk", Q, e) for e in (a, b, n))
+    X = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=2)  # (M, k, 6)
+    XtX = np.einsum("nki,nkj->nij", X, X) + 1e-9 * np.eye(6)
+    Xtw = np.einsum("nki,nk->ni", X, w)
+    beta = np.linalg.solve(XtX, Xtw[:, :, None])[:, :, 0]
+    rss = np.einsum("nk,nk->n", w, w) - np.einsum("ni,ni->n", beta, Xtw)
+    return np.maximum(rss, 0.0) / (k - 6)
