@@ -48,3 +48,16 @@ def test_ranges_are_checked_and_training_config_takes_them():
     assert cfg.randomize.enabled and cfg.heldout_missions == ("flat:3:plain",)
     with pytest.raises(ConfigError, match="heldout"):
         from_dict(TrainingRunConfig, {"heldout_missions": ["flat"]})
+
+
+def test_a_randomized_preset_name_draws_its_variant_per_seed():
+    """``PRESET+rand`` (evaluation on sensors and seabeds off the presets' grid): the preset's randomised variant for
+    the mission's seed; a plain name stays the preset; an unknown base is named in the error."""
+    from bathy_lc_ros.sim.presets import mission_preset
+    assert mission_preset("low_relief", 4) == get_preset("low_relief")
+    v = mission_preset("low_relief+rand", 4)
+    assert v == randomized(get_preset("low_relief"), 4) != mission_preset("low_relief+rand", 5)
+    assert v.terrain.families == get_preset("low_relief").terrain.families
+    assert v.terrain.mean_depth_m != get_preset("low_relief").terrain.mean_depth_m
+    with pytest.raises(ConfigError, match="unknown preset 'nope'"):
+        mission_preset("nope+rand", 0)

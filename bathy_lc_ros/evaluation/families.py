@@ -27,10 +27,10 @@ COLUMNS = ("method", "seed", "submaps", "sources with overlap", "registrable", "
 def simulate_one(preset: str, seed: int, work: Path) -> tuple[Path, dict, float]:
     """→ (bag, mission metadata (revisit, dr_drift), seconds)."""
     from ..sim.mission import simulate_mission, write_mission_bag
-    from ..sim.presets import get_preset
+    from ..sim.presets import mission_preset
 
     t0 = time.perf_counter()
-    mission = simulate_mission(get_preset(preset), seed)
+    mission = simulate_mission(mission_preset(preset, seed), seed)
     bag = write_mission_bag(mission, work / f"{preset}_{seed}", figure=False)
     return bag, {k: mission.metadata.get(k) for k in ("revisit", "dr_drift")}, time.perf_counter() - t0
 
@@ -131,7 +131,9 @@ def main(argv=None) -> int:
     from ..io.outputs import StagedOutput
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--presets", default="sandwaves,flat,trench,weak_nav")
+    p.add_argument("--presets", default="sandwaves,flat,trench,weak_nav", help="comma-separated presets; "
+                   "PRESET+rand: that preset with its depth, sonar, noise, slope and relief drawn per seed "
+                   "(sim/randomize.py)")
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--methods", default="ours", help="online methods, comma-separated (ours, dr_gicp, pss), each "
                    "on the same simulated missions")

@@ -167,6 +167,20 @@ def get_preset(name: str) -> SimConfig:
         raise ConfigError(f"unknown preset '{name}'; choose from {preset_names()}") from None
 
 
+RANDOMIZED_SUFFIX = "+rand"
+
+
+def mission_preset(name: str, seed: int) -> SimConfig:
+    """The mission config of ``name`` for ``seed``: a preset, or ``PRESET+rand``: that preset with its depth,
+    altitude, sonar, noise, roll, slope, directions and relief amplitudes drawn for this seed (sim/randomize.py):
+    missions off the presets' grid, for evaluation on seabeds and sensors no family was measured on."""
+    if name.endswith(RANDOMIZED_SUFFIX):
+        from .randomize import randomized
+
+        return randomized(get_preset(name[:-len(RANDOMIZED_SUFFIX)]), seed)
+    return get_preset(name)
+
+
 def _merge(base: dict, over: Mapping[str, Any], prefix: str = "") -> dict:
     out = dict(base)
     for k, v in over.items():
