@@ -30,9 +30,16 @@ def simulate_one(preset: str, seed: int, work: Path) -> tuple[Path, dict, float]
     from ..sim.presets import mission_preset
 
     t0 = time.perf_counter()
-    mission = simulate_mission(mission_preset(preset, seed), seed)
+    sc = mission_preset(preset, seed)
+    mission = simulate_mission(sc, seed)
     bag = write_mission_bag(mission, work / f"{preset}_{seed}", figure=False)
-    return bag, {k: mission.metadata.get(k) for k in ("revisit", "dr_drift")}, time.perf_counter() - t0
+    meta = {k: mission.metadata.get(k) for k in ("revisit", "dr_drift")}
+    meta["drawn"] = {"depth_m": sc.terrain.mean_depth_m, "altitude_m": sc.survey.altitude_m,
+                     "beams": sc.mbes.num_beams, "swath_deg": sc.mbes.swath_deg,
+                     "range_noise_m": sc.mbes.range_noise_m, "range_noise_frac": sc.mbes.range_noise_frac,
+                     "dropout": sc.mbes.dropout_prob, "outliers": sc.mbes.outlier_prob,
+                     "roll_deg": sc.survey.roll_amplitude_deg, "slope_deg": sc.terrain.regional_slope_deg}
+    return bag, meta, time.perf_counter() - t0
 
 
 def run_one(preset: str, seed: int, cfg, work: Path, progress: bool = False, method: str = "ours",
@@ -67,6 +74,7 @@ def run_one(preset: str, seed: int, cfg, work: Path, progress: bool = False, met
         "errors_kept": [{"source": e.source_id, "target": e.target_id, "m": e.err_fine[0], "deg": e.err_fine[1],
                          "dr_m": e.err_dr[0], "correct": e.correct, "nees": e.nees} for e in kept],
         "dr_error_at_revisit_m": (meta.get("revisit") or {}).get("dr_offset_median_m"),
+        "mission": meta.get("drawn"),
         "simulate_s": sim_s, "pipeline_s": s["wall_time_s"], "mission_s": s["mission_duration_s"],
     }
 
@@ -115,18 +123,29 @@ def write_report(report: Path, runs: list[dict], cfg, meta: dict) -> None:
     for preset in dict.fromkeys(r["preset"] for r in runs):
         rs = [r for r in runs if r["preset"] == preset]
         out += [f"## {preset}", "", family_table(rs), ""]
+        if preset.endswith("+rand"):
+            out.append("Drawn per seed (sim/randomize.py): " + "; ".join(
+                f"seed {r['seed']}: {m['depth_m']:.0f} m deep, {m['altitude_m']:.0f} m altitude, {m['beams']} beams "
+                f"over {m['swath_deg']:.0f} deg, range noise {m['range_noise_m']:.2f} m + {100 * m['range_noise_frac']:.2f} %, "
+                f"dropout {m['dropout']:.2f}, outliers {m['outliers']:.3f}, roll {m['roll_deg']:.1f} deg, slope "
+                f"{m['slope_deg']:.1f} deg" for r in rs if r.get("method", "ours") == "ours" and (m := r.get("mission"))))
+            out.append("")
         bad = [(r.get("method", "ours"), e) for r in rs for e in r["errors_kept"] if not e["correct"]]
         if bad:
             out.append("Kept closures outside 2 m / 2 deg: " + "; ".join(
                 f"{m} {e['source']}→{e['target']} {e['m']:.2f} m / {e['deg']:.2f}° (DR {e['dr_m']:.1f} m)"
                 for m, e in bad))
             out.append("")
+    if meta.get("skipped"):
+        out += ["Not simulated (the drawn variant cannot be flown): " + "; ".join(
+            f"{k['preset']} seed {k['seed']}: {k['reason']}" for k in meta["skipped"]), ""]
     (report / "results.md").write_text("\n".join(out) + "\n")
 
 
 def main(argv=None) -> int:
     import subprocess
 
+    from ..config.base import ConfigError
     from ..config.evaluation import ONLINE_METHODS, load_evaluation_config
     from ..io.outputs import StagedOutput
 
@@ -157,12 +176,17 @@ def main(argv=None) -> int:
         p.error(f"--methods: {', '.join(bad) or 'none given'}: choose from {', '.join(ONLINE_METHODS)}")
     staged = StagedOutput(a.report, "families-report", overwrite=a.overwrite, create=True, flag="--report",
                           command="evaluation.families")
-    t0, runs = time.perf_counter(), []
+    t0, runs, skipped = time.perf_counter(), [], []
     try:
         with tempfile.TemporaryDirectory(prefix="bathy_families_") as tmp:
             for preset in presets:
                 for seed in seeds:
-                    sim = simulate_one(preset, seed, Path(tmp))
+                    try:
+                        sim = simulate_one(preset, seed, Path(tmp))
+                    except ConfigError as e:  # a drawn variant the simulator cannot fly: reported, not fatal
+                        skipped.append({"preset": preset, "seed": seed, "reason": str(e)})
+                        print(f"{preset} seed {seed}: not simulated: {e}", flush=True)
+                        continue
                     for method in methods:
                         r = run_one(preset, seed, cfg, Path(tmp), method=method, simulated=sim)
                         runs.append(r)
@@ -177,7 +201,8 @@ def main(argv=None) -> int:
                 + (f" --config {a.config}" if a.config else "")
                 + f" --report {a.report}",
                 "hardware": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores",
-                "date": time.strftime("%Y-%m-%d %H:%M"), "commit": commit, "wall_s": time.perf_counter() - t0}
+                "date": time.strftime("%Y-%m-%d %H:%M"), "commit": commit, "wall_s": time.perf_counter() - t0,
+                "skipped": skipped}
         write_report(staged.work_path, runs, cfg, meta)
         staged.commit()
     finally:
