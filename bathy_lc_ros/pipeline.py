@@ -189,7 +189,8 @@ class OfflinePipeline:
                     self._on_submap(done, detector, graph, writer, res, on_closure, bar)
                 if not res.submaps:
                     raise BagError(f"bag {reader.path}: unusable input, no submap: "
-                                   + no_submap_reason(st, res.dr, cfg.topics.pings, cfg.submaps.min_points))
+                                   + no_submap_reason(st, res.dr, cfg.topics.pings, cfg.submaps.min_points,
+                                                      max((n for _, n in builder.skipped), default=None)))
             except KeyboardInterrupt:
                 res.interrupted = True
                 left = ahead.abandon()

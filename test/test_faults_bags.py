@@ -199,3 +199,18 @@ def test_more_unusable_inputs_in_process(setup, tmp_path_factory, capsys):
         rc, err = run_main(capsys, argv(setup, bag, bag.name))
         last = [ln for ln in err.splitlines() if ln.strip()][-1]
         assert rc == 2 and last.startswith("bathy-lc process: error: ") and expect in last, (bag.name, last)
+
+
+def test_a_sonar_too_sparse_for_min_points_is_told_how_dense_it_was(setup, tmp_path_factory, capsys):
+    """No submap because no centre had submaps.min_points raw points: the error says the densest count, so the
+    user knows how far to lower it (it must lie between 0 and the asked-for million)."""
+    import re
+
+    cfg = setup["dir"] / "sparse.yaml"
+    cfg.write_text(yaml.safe_dump({"submaps": {**FAST["submaps"], "min_points": 1_000_000}}))
+    args = argv(setup, two_lines(tmp_path_factory), "sparse")
+    args[args.index("--config") + 1] = str(cfg)
+    rc, err = run_main(capsys, args)
+    last = [ln for ln in err.splitlines() if ln.strip()][-1]
+    m = re.search(r"the densest had (\d+) points", last)
+    assert rc == 2 and "never gave a submap" in last and m and 1500 < int(m.group(1)) < 1_000_000, last

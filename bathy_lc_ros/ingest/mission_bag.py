@@ -125,8 +125,10 @@ def read_extrinsic(reader: BagReader, topics: TopicsConfig, frames: FramesConfig
     return extrinsic_from_config(frames)
 
 
-def no_submap_reason(stats: InputStats, dr: Trajectory, topic: str, min_points: int) -> str:
-    """Why a run produced no submap, for the error message: the ping and DR time spans when no ping had DR."""
+def no_submap_reason(stats: InputStats, dr: Trajectory, topic: str, min_points: int,
+                     densest: int | None = None) -> str:
+    """Why a run produced no submap, for the error message: the ping and DR time spans when no ping had DR;
+    ``densest``: the most raw points any submap centre had within its radius (a sparse sonar)."""
     if stats.pings and stats.pings_bad == stats.pings:
         return f"{topic}: none of the {stats.pings} pings could be decoded"
     with_dr = stats.pings - stats.pings_bad - stats.pings_without_dr
@@ -136,8 +138,10 @@ def no_submap_reason(stats: InputStats, dr: Trajectory, topic: str, min_points: 
     if with_dr <= 0:
         return (f"no ping lies inside the DR time span ({spans}): a clock offset between the sonar and the "
                 f"navigation computer? Fix the stamps; this tool does not guess an offset")
+    hint = (f"; the densest had {densest} points: a sparser sonar than that, lower submaps.min_points "
+            f"(the network resamples a smaller submap to its input size)" if densest else "")
     return (f"the {with_dr} pings with DR never gave a submap (each needs submaps.min_points = {min_points} "
-            f"points within its radius; {spans})")
+            f"points within its radius; {spans}){hint}")
 
 
 def first_ping_frame(reader: BagReader, topics: TopicsConfig) -> str:
