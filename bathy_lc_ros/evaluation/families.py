@@ -137,7 +137,7 @@ def write_report(report: Path, runs: list[dict], cfg, meta: dict) -> None:
                 for m, e in bad))
             out.append("")
     if meta.get("skipped"):
-        out += ["Not simulated (the drawn variant cannot be flown): " + "; ".join(
+        out += ["Not run (a drawn variant the simulator cannot fly, or a bag the pipeline cannot use): " + "; ".join(
             f"{k['preset']} seed {k['seed']}: {k['reason']}" for k in meta["skipped"]), ""]
     (report / "results.md").write_text("\n".join(out) + "\n")
 
@@ -147,6 +147,7 @@ def main(argv=None) -> int:
 
     from ..config.base import ConfigError
     from ..config.evaluation import ONLINE_METHODS, load_evaluation_config
+    from ..io.bags import BagError
     from ..io.outputs import StagedOutput
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -188,7 +189,12 @@ def main(argv=None) -> int:
                         print(f"{preset} seed {seed}: not simulated: {e}", flush=True)
                         continue
                     for method in methods:
-                        r = run_one(preset, seed, cfg, Path(tmp), method=method, simulated=sim)
+                        try:
+                            r = run_one(preset, seed, cfg, Path(tmp), method=method, simulated=sim)
+                        except BagError as e:  # e.g. a drawn sonar too sparse for submaps.min_points
+                            skipped.append({"preset": preset, "seed": seed, "method": method, "reason": str(e)})
+                            print(f"{preset} seed {seed} {method}: no result: {e}", flush=True)
+                            continue
                         runs.append(r)
                         print(f"{preset} seed {seed} {method}: kept {r['kept']} ({r['kept_correct']} correct, "
                               f"{r['gross_kept']} gross), ATE {r['ate_dr_m']:.2f} -> {r['ate_corrected_m']:.2f} m, "
