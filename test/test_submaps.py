@@ -144,3 +144,16 @@ def test_odometry_buffer_from_trajectory_matches_add():
         assert (pa is None and pb is None) or np.allclose(pa, pb)
     with pytest.raises(ValueError, match="strictly increasing"):
         OdometryBuffer.from_trajectory(stamps[::-1], poses)
+
+
+def test_a_sparse_sonar_still_gives_submaps_with_every_point_kept():
+    """60 beams a ping: ~5 200 raw points within a cylinder, fewer than the 8192 the network takes but more than
+    the default min_points: the submaps are built and keep all their points (the network resamples them); only
+    the first centre, with half a window behind it (~2 600 points), is skipped."""
+    cfg = SubmapConfig(spacing_m=100.0)
+    builder, submaps = build(cfg, beams=60)
+    assert len(submaps) == 7 and [n for _, n in builder.skipped] == [2650]
+    interior = submaps[:-1]
+    assert all(cfg.min_points <= len(s.points) < cfg.num_points for s in interior)
+    world = geo.transform_points(interior[0].T_odom_submap, interior[0].points.astype(float))
+    np.testing.assert_allclose(world[:, 2], seabed(world[:, 0], world[:, 1]), atol=1e-3)

@@ -12,7 +12,10 @@ class SubmapConfig:
     num_points: int = param(8192, min=16, help="points per submap after downsampling (paper: 8192)")
     presample_points: int = param(16384, min=16, help="random subsample before the spatial downsampling "
                                   "(paper code: 30000 before FPS)")
-    min_points: int = param(8192, min=1, help="fewer raw points than this within the cylinder -> no submap (logged)")
+    min_points: int = param(4096, min=1, help="fewer raw points than this within the cylinder -> no submap "
+                            "(logged); between this and num_points the submap keeps every point and the network "
+                            "resamples it to its input size (a sparse sonar: e.g. 156 beams at one ping a second "
+                            "gave 8 k points, just under 8192; no preset's submap has fewer than 8192)")
     seed: int = param(0, min=0, help="seed of the random subsampling")
     downsample: str = param("grid", help="after the random subsample: grid (one point per xy cell, spatially even "
                             "like FPS and ~13x faster: bench/results/pipeline.md), fps (farthest-point, as the "

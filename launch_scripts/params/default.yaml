@@ -40,7 +40,7 @@
       window_m: 100.0
       num_points: 8192
       presample_points: 16384
-      min_points: 8192
+      min_points: 4096
       seed: 0
       downsample: grid
       outlier_neighbors: 12
