@@ -39,8 +39,13 @@ def transform_points(T: ArrayLike, P: ArrayLike) -> np.ndarray:
 
 
 def skew(v: ArrayLike) -> np.ndarray:
-    x, y, z = np.asarray(v, dtype=float)
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    """(..., 3) -> (..., 3, 3) cross-product matrices: skew(v) @ u = v x u."""
+    v = np.asarray(v, dtype=float)
+    if v.shape[-1:] != (3,):
+        raise ValueError(f"skew: expected (..., 3), got {v.shape}")
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    return K - np.swapaxes(K, -1, -2)
 
 
 def so3_exp(w: ArrayLike) -> np.ndarray:

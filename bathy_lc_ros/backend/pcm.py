@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry import skew
+
 log = logging.getLogger("bathy_lc_ros.backend")
 
 Key = tuple[int, int]  # (source_id, target_id)
@@ -47,18 +49,12 @@ def _inv(T: np.ndarray) -> np.ndarray:
     return out
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    K = np.zeros(v.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    return K - np.swapaxes(K, -1, -2)
-
-
 def adjoint_batch(T: np.ndarray) -> np.ndarray:
     """(..., 4, 4) → (..., 6, 6) adjoints for tangent order x y z rx ry rz (as geometry.adjoint)."""
     R, t = T[..., :3, :3], T[..., :3, 3]
     A = np.zeros(T.shape[:-2] + (6, 6))
     A[..., :3, :3] = A[..., 3:, 3:] = R
-    A[..., :3, 3:] = _skew(t) @ R
+    A[..., :3, 3:] = skew(t) @ R
     return A
 
 

@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..geometry import adjoint, make_T, transform_points
+from ..geometry import adjoint, make_T, skew, transform_points
 from .surface import Surface, point_to_plane, tangent_normals
 
 
@@ -67,10 +67,8 @@ def jacobian_maps(P: np.ndarray, R: np.ndarray | None = None, xq: np.ndarray | N
     """(M, 3, 6) maps A_i with [m, p x m] = m^T A_i (A = [I, [p]x^T]); with the target rotation ``R`` (3, 3) and the
     matched target points' along-track x ``xq`` (M,): (M, 3, 8), the shear and stretch columns
     -x_p m_y + x_q n_y and -x_p m_x + x_q n_x (n = R m) as well."""
-    P = np.asarray(P, dtype=float)
-    X = np.zeros((len(P), 3, 3))  # [p]x, so that p x v = X v
-    X[:, 0, 1], X[:, 0, 2], X[:, 1, 0] = -P[:, 2], P[:, 1], P[:, 2]
-    X[:, 1, 2], X[:, 2, 0], X[:, 2, 1] = -P[:, 0], -P[:, 1], P[:, 0]
+    P = np.asarray(P, dtype=float).reshape(-1, 3)
+    X = skew(P)  # [p]x, so that p x v = X v
     A = np.concatenate([np.broadcast_to(np.eye(3), X.shape), np.transpose(X, (0, 2, 1))], axis=2)
     if R is None:
         return A
