@@ -61,6 +61,7 @@ from typing import Any, Mapping
 
 from ..config.base import ConfigError, from_dict, to_dict
 from ..config.sim import DrConfig, MbesConfig, SimConfig, SurveyConfig, TerrainConfig
+from .randomize import randomized
 
 PRESETS: dict[str, SimConfig] = {
     "tiny": SimConfig(
@@ -175,8 +176,6 @@ def mission_preset(name: str, seed: int) -> SimConfig:
     altitude, sonar, noise, roll, slope, directions and relief amplitudes drawn for this seed (sim/randomize.py):
     missions off the presets' grid, for evaluation on seabeds and sensors no family was measured on."""
     if name.endswith(RANDOMIZED_SUFFIX):
-        from .randomize import randomized
-
         return randomized(get_preset(name[:-len(RANDOMIZED_SUFFIX)]), seed)
     return get_preset(name)
 
