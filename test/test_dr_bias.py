@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import gtsam
+import pytest
 import numpy as np
 
 from bathy_lc_ros import geometry as geo
@@ -132,3 +133,75 @@ def test_bias_relative_covariance_matches_the_graph_marginals():
     # submap 0 is held by a tight prior: the marginal of 1 is its relative pose's covariance
     np.testing.assert_allclose(pg.marginal_covariance(1)[:3, :3], walk.marginal_covariance(1)[:3, :3] + C[:3, :3],
                                rtol=1e-3, atol=1e-6)
+
+
+def test_markov_transition_is_stationary_and_its_jacobians_exact():
+    """b_j = a b_i + w: the twin error, Jacobians by finite differences, and a chain of blocks under the prior
+    alone keeps every block's marginal at the prior sigma (stationary), with correlation a^k between blocks k apart."""
+    from bathy_lc_ros.backend.dr_bias import bias_prior, bias_transition_factor, markov_coefficient
+
+    sig, a = bias_sigmas(0.01, 1.0, 0.01), markov_coefficient(300.0, 1200.0)
+    assert a == pytest.approx(math.exp(-0.25))
+    f = bias_transition_factor(bias_key(0, 0), bias_key(0, 1), a, sig)
+    v = gtsam.Values()
+    b0, b1 = np.array([0.003, 0.01, 0.002, -0.004]), np.array([0.001, -0.02, 0.0, 0.005])
+    v.insert(bias_key(0, 0), b0)
+    v.insert(bias_key(0, 1), b1)
+    np.testing.assert_allclose(f.unwhitenedError(v), b1 - a * b0)
+    A, _ = f.linearize(v).jacobian()
+    np.testing.assert_allclose(A, np.hstack([-a * np.eye(4), np.eye(4)]) / (sig * math.sqrt(1 - a * a))[:, None])
+    g, vals = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    g.add(bias_prior(bias_key(0, 0), sig))
+    vals.insert(bias_key(0, 0), np.zeros(4))
+    for k in range(1, 6):
+        g.add(bias_transition_factor(bias_key(0, k - 1), bias_key(0, k), a, sig))
+        vals.insert(bias_key(0, k), np.zeros(4))
+    m = gtsam.Marginals(g, vals)
+    for k in range(6):
+        np.testing.assert_allclose(np.sqrt(np.diag(m.marginalCovariance(bias_key(0, k)))), sig, rtol=1e-9)
+    C = m.jointMarginalCovariance([bias_key(0, 0), bias_key(0, 3)]).fullMatrix()
+    np.testing.assert_allclose(np.diag(C[:4, 4:]) / sig ** 2, a ** 3, rtol=1e-9)
+    with pytest.raises(ValueError, match="Gauss-Markov"):
+        bias_transition_factor(bias_key(0, 0), bias_key(0, 1), 1.0, sig)
+
+
+def test_markov_bias_keeps_clustered_closure_errors_local():
+    """DR without any bias, and the closures of the last line onto the third and fourth lines all 2.5 m off the same
+    way (a consistent error of a noisy sonar): a constant bias turns them into a mission-wide scale / course / drift and moves the first lines,
+    which no closure touches; the Gauss-Markov bias (tau 10 min of a 38 min mission) leaves them near DR. With a
+    true constant drift it still corrects the part the closures observe."""
+    gt, dr, t, travel = _lawnmower(scale=0.0, course_deg=0.0, drift=(0.0, 0.0))
+    off = geo.make_T(np.eye(3), [2.0, -1.5, 0.0])
+    first = range(0, 42)  # the first two lines (21 submaps each)
+
+    def run(cfg, dr_poses, err_T):
+        pg = PoseGraph(cfg)
+        cov = np.diag([0.2 ** 2] * 3 + [math.radians(0.1) ** 2] * 3)
+        for k in range(len(gt)):
+            pg.add_submap(k, int(t[k] * NS), dr_poses[k], travelled_m=float(travel[k]))
+            if k >= len(gt) - 7:
+                for j in range(len(first), len(gt) - 7):  # onto lines 3 and 4 only
+                    if np.linalg.norm(gt[j][:2, 3] - gt[k][:2, 3]) < 30.0:
+                        pg.add_loop_closure(LoopClosure(k, j, int(t[k] * NS), int(t[j] * NS),
+                                                        geo.inv(gt[j]) @ gt[k] @ err_T, cov, 100, 0.0, 0.0))
+        P = pg.optimized_poses()
+        e = np.array([np.linalg.norm(P[k][:2, 3] - gt[k][:2, 3]) for k in range(len(gt))])
+        return float(np.sqrt(np.mean(e[list(first)] ** 2))), float(np.sqrt(np.mean(e ** 2))), pg
+
+    const_first, const_all, pg = run(BackendConfig(), dr, off)
+    gm_first, gm_all, pg_gm = run(BackendConfig(dr_bias_correlation_s=600.0), dr, off)
+    print(f"first lines off by: constant bias {const_first:.2f} m, Gauss-Markov {gm_first:.2f} m; "
+          f"all {const_all:.2f} / {gm_all:.2f} m")
+    assert pg.stats["closures_accepted"] == pg_gm.stats["closures_accepted"] == 2
+    assert const_first > 0.3 and gm_first < 0.2 * const_first
+    assert gm_all < const_all
+    # the estimate of the blocks at the closures moved; the first block stayed near its zero prior mean
+    gm_last = np.abs(np.asarray(pg_gm.dr_bias().drift_mps)).max()
+    assert gm_last > 1e-4
+    assert np.abs(pg_gm.dr_bias(stamp_ns=0).drift_mps).max() < 0.3 * gm_last
+    # a true constant drift, closures onto every line: the Gauss-Markov bias still corrects more than the random
+    # walk alone (2.0 vs 2.9 m; the constant bias, the true model here, 1.4 m)
+    gt2, dr2, t2, travel2 = _lawnmower(scale=0.0, course_deg=0.0, drift=(0.010, -0.007))
+    ate_walk = _run(BackendConfig(dr_bias=False), gt2, dr2, t2, travel2)[0]
+    ate_gm = _run(BackendConfig(dr_bias_correlation_s=600.0), gt2, dr2, t2, travel2)[0]
+    assert ate_gm < 0.8 * ate_walk

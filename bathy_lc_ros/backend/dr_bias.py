@@ -10,6 +10,12 @@ true poses, ATE 6.7 m DR -> 8.2 m without the bias, 2.6 m with it).
 Model of one DR increment Z = T_odom_i^-1 T_odom_j (translation t in frame i, DR heading psi_i, duration dt):
 the true increment has the rotation of Z and the translation ``Rz(-b) (t - Rz(-psi_i) c dt) / (1 + s)`` (x, y; z
 as measured). Bias vector (s, b rad, cx, cy m/s), a zero-mean prior per mission.
+
+With a correlation time tau (``dr_bias_correlation_s``) the bias is a first-order Gauss-Markov process instead of a
+constant: one variable per block of tau / BLOCKS_PER_TAU seconds, b_k+1 = a b_k + w, a = exp(-block / tau), w
+with variance (1 - a^2) sigma^2 (stationary: every block keeps the prior sigma). Closures then correct the bias
+where they observe it, and its estimate decays back to zero over about tau away from them: a few closures clustered
+in one part of the mission no longer extrapolate a scale factor into the whole of it (measured: backend docs).
 """
 from __future__ import annotations
 
@@ -28,9 +34,37 @@ class DrBias(NamedTuple):
     drift_mps: tuple[float, float]  # constant DR position drift (x, y), world (odom) frame
 
 
-def bias_key(mission: int) -> int:
-    """gtsam key of a mission's bias (0: this mission; 1, 2, ...: prior maps in the order added)."""
-    return gtsam.symbol("b", mission)
+BLOCKS_PER_TAU = 4  # Gauss-Markov bias: variables per correlation time
+_BLOCKS = 1_000_000  # bias keys: mission * _BLOCKS + block
+
+
+def bias_key(mission: int, block: int = 0) -> int:
+    """gtsam key of a mission's bias (0: this mission; 1, 2, ...: prior maps in the order added), ``block``: its
+    time block when the bias is a Gauss-Markov process (0 when constant)."""
+    if not 0 <= block < _BLOCKS:
+        raise ValueError(f"DR bias block {block} out of range [0, {_BLOCKS})")
+    return gtsam.symbol("b", mission * _BLOCKS + block)
+
+
+def markov_coefficient(block_s: float, correlation_s: float) -> float:
+    """a = exp(-block / tau) of the bias's transition from one block to the next."""
+    return math.exp(-block_s / correlation_s)
+
+
+def bias_transition_factor(key_i: int, key_j: int, a: float, sigmas: np.ndarray) -> gtsam.CustomFactor:
+    """b_j = a b_i + w, w ~ N(0, (1 - a^2) diag(sigmas^2)): the stationary first-order Gauss-Markov step."""
+    if not 0.0 <= a < 1.0:
+        raise ValueError(f"Gauss-Markov coefficient must be in [0, 1), got {a}")
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=float) * math.sqrt(1.0 - a * a))
+    eye = np.eye(4)
+
+    def error(this, values: gtsam.Values, H) -> np.ndarray:
+        if H is not None:
+            H[0] = -a * eye
+            H[1] = eye
+        return values.atVector(key_j) - a * values.atVector(key_i)
+
+    return gtsam.CustomFactor(noise, [key_i, key_j], error)
 
 
 def _rz2(a: float) -> np.ndarray:

@@ -20,7 +20,8 @@ from ..types import Trajectory
 from .closures import ClosureChanges, ClosureSelection, _Closure
 from .convert import _PERM, check_T, from_gtsam_cov
 from .convert import key as _key, pose3 as _pose3
-from .dr_bias import bias_key, bias_prior, bias_sigmas, dr_bias_factor, read_bias
+from .dr_bias import (BLOCKS_PER_TAU, bias_key, bias_prior, bias_sigmas, bias_transition_factor, dr_bias_factor,
+                      markov_coefficient, read_bias)
 from .pcm import ConsistencyPool, Key
 
 log = logging.getLogger("bathy_lc_ros.backend")
@@ -67,6 +68,7 @@ class PoseGraph(ClosureSelection):
         self._offset_cov: np.ndarray | None = None  # the unknown odom -> prior-map offset (world frame)
         self._prior_missions = 0  # prior maps optimised jointly (each has its own DR bias)
         self._bias_sigmas = bias_sigmas(c.dr_bias_scale_sigma, c.dr_bias_course_sigma_deg, c.dr_bias_drift_sigma_mps)
+        self._bias_blocks: dict[int, list[int]] = {}  # mission -> [first stamp ns, last bias block]
 
     # ------------------------------------------------------------------ factors in force
     @property
@@ -94,15 +96,38 @@ class PoseGraph(ClosureSelection):
         sig = np.sqrt(np.diag(self.drift.segment_covariance(distance_m)))
         return gtsam.noiseModel.Diagonal.Sigmas(sig[_PERM])  # gtsam order
 
-    def _add_bias(self, mission: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
-        """A mission's DR bias variable and its prior (nothing when ``dr_bias`` is off)."""
+    def _add_bias(self, mission: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                  stamp_ns: int) -> None:
+        """A mission's DR bias variable (its first block) and its prior (nothing when ``dr_bias`` is off)."""
         if self.config.dr_bias:
             values.insert(bias_key(mission), np.zeros(4))
             graph.add(bias_prior(bias_key(mission), self._bias_sigmas))
+            self._bias_blocks[mission] = [int(stamp_ns), 0]
 
-    def _dr_factor(self, prev: _SubmapNode, node: _SubmapNode, mission: int) -> gtsam.NonlinearFactor:
-        """The DR factor from ``prev`` to ``node``: through the mission's bias, or a plain random-walk between."""
-        c, kb = self.config, bias_key(mission)
+    def _bias_block_key(self, mission: int, stamp_ns: int, graph: gtsam.NonlinearFactorGraph,
+                        values: gtsam.Values) -> int:
+        """The bias key in force at ``stamp_ns``: the constant bias, or the Gauss-Markov block of that time (the
+        blocks up to it are added with their transition factors)."""
+        tau = self.config.dr_bias_correlation_s
+        if tau <= 0.0:
+            return bias_key(mission)
+        start, last = self._bias_blocks[mission]
+        block_s = tau / BLOCKS_PER_TAU
+        block = max(int((stamp_ns - start) * 1e-9 // block_s), last)
+        a = markov_coefficient(block_s, tau)
+        for k in range(last + 1, block + 1):
+            prev_key = bias_key(mission, k - 1)
+            init = a * self._estimate.atVector(prev_key) if self._estimate.exists(prev_key) else np.zeros(4)
+            values.insert(bias_key(mission, k), init)
+            graph.add(bias_transition_factor(prev_key, bias_key(mission, k), a, self._bias_sigmas))
+        self._bias_blocks[mission][1] = block
+        return bias_key(mission, block)
+
+    def _dr_factor(self, prev: _SubmapNode, node: _SubmapNode, mission: int, graph: gtsam.NonlinearFactorGraph,
+                   values: gtsam.Values) -> gtsam.NonlinearFactor:
+        """The DR factor from ``prev`` to ``node``: through the mission's bias (the block at the segment's middle),
+        or a plain random-walk between."""
+        c = self.config
         Z = geo.inv(prev.T_odom_submap) @ node.T_odom_submap
         if node.travelled_m is not None and prev.travelled_m is not None:
             dist = max(node.travelled_m - prev.travelled_m, 0.0)
@@ -110,15 +135,24 @@ class PoseGraph(ClosureSelection):
             dist = float(np.linalg.norm(Z[:3, 3]))
         noise = self._dr_noise(dist)
         if c.dr_bias:
+            kb = self._bias_block_key(mission, (prev.stamp_ns + node.stamp_ns) // 2, graph, values)
             yaw = float(np.arctan2(prev.T_odom_submap[1, 0], prev.T_odom_submap[0, 0]))
             return dr_bias_factor(_key(prev.id), _key(node.id), kb, Z, yaw, (node.stamp_ns - prev.stamp_ns) * 1e-9,
                                   noise)
         return gtsam.BetweenFactorPose3(_key(prev.id), _key(node.id), _pose3(Z), noise)
 
-    def dr_bias(self, mission: int = 0):
+    def dr_bias(self, mission: int = 0, stamp_ns: int | None = None):
         """The estimated DR bias (``DrBias``: scale, course, drift) of this mission (0) or a joint prior map
-        (1, 2, ... in the order added); None when ``dr_bias`` is off."""
-        return read_bias(self._estimate, bias_key(mission))
+        (1, 2, ... in the order added); a Gauss-Markov bias: its block at ``stamp_ns`` (default the latest).
+        None when ``dr_bias`` is off."""
+        blocks = self._bias_blocks.get(mission)
+        if not blocks:
+            return None
+        start, block = blocks
+        tau = self.config.dr_bias_correlation_s
+        if stamp_ns is not None and tau > 0.0:
+            block = min(max(int((int(stamp_ns) - start) * 1e-9 // (tau / BLOCKS_PER_TAU)), 0), block)
+        return read_bias(self._estimate, bias_key(mission, block))
 
     def add_prior_map(self, submaps, config=None, dr: dict | None = None, closures=()) -> None:
         """Submaps of an earlier mission (``Submap``-like: internal ``id``, ``stamp_ns``, ``T_odom_submap`` = its
@@ -161,10 +195,10 @@ class PoseGraph(ClosureSelection):
                 if prev is None:  # as in its own run: its map coincides with its odom at the first submap
                     g.add(gtsam.PriorFactorPose3(_key(sid), _pose3(T), gtsam.noiseModel.Diagonal.Sigmas(sig)))
                     seg = offset_covariance(c) if first else None  # a second prior map: its own frame
-                    self._add_bias(self._prior_missions, g, vals)
+                    self._add_bias(self._prior_missions, g, vals, node.stamp_ns)
                 else:
                     seg = None
-                    g.add(self._dr_factor(prev, node, self._prior_missions))
+                    g.add(self._dr_factor(prev, node, self._prior_missions, g, vals))
             self._index[sid] = len(self._nodes)
             self._nodes.append(node)
             self._track_add(node, segment_cov=seg)
@@ -197,6 +231,7 @@ class PoseGraph(ClosureSelection):
         T_odom_submap = check_T(T_odom_submap, f"submap {submap_id} T_odom_submap")
         node = _SubmapNode(submap_id, stamp_ns, T_odom_submap, None if travelled_m is None else float(travelled_m))
         new_graph, new_values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        blocks_before = {m: list(v) for m, v in self._bias_blocks.items()}
         if len(self._nodes) == self._first:
             c = self.config
             sig = np.r_[np.full(3, np.radians(c.prior_sigma_rot_deg)), np.full(3, c.prior_sigma_trans_m)]
@@ -204,7 +239,7 @@ class PoseGraph(ClosureSelection):
                 sig = np.maximum(sig, np.sqrt(np.diag(self._offset_cov))[_PERM])
             new_graph.add(gtsam.PriorFactorPose3(_key(submap_id), _pose3(T_odom_submap),
                                                  gtsam.noiseModel.Diagonal.Sigmas(sig)))
-            self._add_bias(0, new_graph, new_values)
+            self._add_bias(0, new_graph, new_values, stamp_ns)
             T_map_submap_init = T_odom_submap
         else:
             prev = self._nodes[-1]
@@ -215,11 +250,12 @@ class PoseGraph(ClosureSelection):
             if node.travelled_m is not None and prev.travelled_m is not None and node.travelled_m < prev.travelled_m:
                 raise ValueError(f"submap {submap_id}: travelled_m {node.travelled_m} decreases "
                                  f"(previous {prev.travelled_m})")
-            new_graph.add(self._dr_factor(prev, node, 0))
+            new_graph.add(self._dr_factor(prev, node, 0, new_graph, new_values))
             T_map_prev = self._estimate.atPose3(_key(prev.id)).matrix()
             T_map_submap_init = T_map_prev @ T_prev_cur  # DR through the current correction
         new_values.insert(_key(submap_id), _pose3(T_map_submap_init))
         if self._update(new_graph, new_values) is None:
+            self._bias_blocks = blocks_before  # the new bias blocks did not go in either
             raise RuntimeError(f"submap {submap_id}: iSAM2 update failed; the submap was not added")
         self._base.push_back(new_graph)
         self._graph_cache = None
@@ -295,9 +331,9 @@ class PoseGraph(ClosureSelection):
         initial = gtsam.Values()
         for n in self._nodes:
             initial.insert(_key(n.id), _pose3(n.T_odom_submap))
-        for m in range(self._prior_missions + 1):
-            if self._estimate.exists(bias_key(m)):
-                initial.insert(bias_key(m), np.zeros(4))
+        for m, (_, last) in self._bias_blocks.items():
+            for k in range(last + 1):
+                initial.insert(bias_key(m, k), np.zeros(4))
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(max_iterations)
         params.setRelativeErrorTol(1e-10)

@@ -37,6 +37,11 @@ class BackendConfig:
                           "constant drift; backend/dr_bias.py): loop closures then correct the whole mission's "
                           "systematic DR error, not only the segments between their ends. false = random-walk DR "
                           "factors only.")
+    dr_bias_correlation_s: float = param(0.0, min=0.0, max=1e6, help="DR bias correlation time, s: 0 = one "
+                                         "constant bias per mission; > 0 = a first-order Gauss-Markov bias (a "
+                                         "variable per quarter of it, backend/dr_bias.py), so closures in one part "
+                                         "of a mission correct the bias there and their estimate fades with time "
+                                         "away from them instead of scaling the whole mission.")
     dr_bias_scale_sigma: float = param(0.01, min=1e-6, max=0.5, help="DR bias prior: DVL scale factor sigma "
                                        "(0.01 = 1 %; DVL scale errors are typically 0.1-1 %).")
     dr_bias_course_sigma_deg: float = param(1.0, min=1e-4, max=30.0, help="DR bias prior: course bias sigma, deg "
