@@ -17,7 +17,7 @@ from bathy_lc_ros.sim.terrain import generate_terrain
 from bathy_lc_ros.sim.terrain_features import axis_crosses_rectangle
 
 DEPTH = 150.0
-NEW_PRESETS = ("sandwaves", "flat", "trench", "weak_nav", "low_relief", "noisy_mbes")
+NEW_PRESETS = ("sandwaves", "flat", "trench", "weak_nav", "low_relief", "noisy_mbes", "misnav")
 
 
 def _terrain(families, size=(800.0, 600.0), seed=0, res=1.0, **kw):
@@ -260,7 +260,7 @@ def test_new_presets_simulate_deterministically_in_their_seed(name):
     assert a.metadata["preset"] == name and len(a.pings) > 500
     assert a.metadata["revisit"]["footprint_overlap_fraction"] > 0.5
     s = a.metadata["terrain"]["surveyed"]
-    if name != "weak_nav":
+    if name not in ("weak_nav", "misnav"):  # the demo terrain
         assert 100.0 < s["depth_min_m"] and s["depth_max_m"] < 200.0
     alt = a.gt.poses[:, 2, 3] - a.terrain.height(a.gt.poses[:, 0, 3], a.gt.poses[:, 1, 3])
     assert abs(np.median(alt) - cfg.survey.altitude_m) < 2.0
@@ -285,6 +285,12 @@ def test_preset_drift_and_geometry():
     for key in ("heading_bias_deg", "heading_rw_deg_per_sqrt_h", "velocity_scale_error"):
         assert getattr(wn.dr, key) == pytest.approx(5 * getattr(demo.dr, key))
     np.testing.assert_allclose(wn.dr.velocity_bias_mps, 5 * np.array(demo.dr.velocity_bias_mps))
+    mn = get_preset("misnav")  # the demo mission, with DR errors no constant bias explains
+    assert (mn.terrain, mn.survey, mn.mbes) == (demo.terrain, demo.survey, demo.mbes)
+    assert mn.dr.heading_deviation_deg > 0 and mn.dr.current_error_mps > 0 and demo.dr.current_error_mps == 0
+    assert dataclasses.replace(mn.dr, heading_deviation_deg=0.0, heading_deviation_phase_deg=0.0,
+                               current_error_mps=0.0, current_period_h=demo.dr.current_period_h,
+                               current_phase_deg=0.0) == demo.dr
     # The DR error at the revisit pairs scales with the drift: ~5x the demo's (same seed, cut-down survey).
     off = [simulate_mission(replace_section(_small(n), mbes=dict(num_beams=32)), 1).metadata["revisit"]
            ["dr_offset_median_m"] for n in ("demo", "weak_nav")]

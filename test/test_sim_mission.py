@@ -237,6 +237,28 @@ def test_dr_drift_statistics_recover_the_configured_parameters():
     np.testing.assert_array_equal(dr.xyz, xyz)
 
 
+def test_dr_errors_that_are_not_constant_follow_their_model():
+    """The compass deviation rotates the course by dev * sin(course + phase), so opposite headings get different
+    errors; the current error's integral is the closed form of a vector turning once per period."""
+    g = np.random.default_rng(0)
+    for heading in (0.7, 0.7 + math.pi):
+        t, xyz, rpy, vw, vb = _straight(heading=heading)
+        dr = simulate_dr(DrConfig(**{**_QUIET, "heading_deviation_deg": 1.2, "heading_deviation_phase_deg": 40.0}),
+                         t, xyz, rpy, vw, vb, g)
+        dp, gp = dr.xyz[-1, :2] - dr.xyz[0, :2], xyz[-1, :2] - xyz[0, :2]
+        ang = math.degrees(math.atan2(gp[0] * dp[1] - gp[1] * dp[0], gp @ dp))
+        assert ang == pytest.approx(1.2 * math.sin(heading + math.radians(40.0)), abs=1e-6)
+    t, xyz, rpy, vw, vb = _straight()
+    A, P, phi = 0.02, 2.0 * 3600.0, math.radians(-30.0)
+    dr = simulate_dr(DrConfig(**{**_QUIET, "current_error_mps": A, "current_period_h": 2.0, "current_phase_deg": -30.0}),
+                     t, xyz, rpy, vw, vb, g)
+    w = 2 * math.pi / P
+    want = A / w * np.column_stack([np.sin(w * t + phi) - math.sin(phi), math.cos(phi) - np.cos(w * t + phi)])
+    np.testing.assert_allclose(dr.xyz[:, :2] - xyz[:, :2], want, atol=2e-5 * A * P)
+    np.testing.assert_allclose(DrConfig().heading_deviation_deg, 0.0)  # off by default: the presets unchanged
+    assert DrConfig().current_error_mps == 0.0
+
+
 def test_mission_dr_matches_configured_heading_bias_on_survey_lines():
     cfg = apply_overrides(get_preset("tiny"), {**MINI, "dr": {**_QUIET, "heading_bias_deg": 2.0,
                                                                "velocity_scale_error": 0.01}})

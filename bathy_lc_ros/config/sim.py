@@ -224,6 +224,13 @@ class DrConfig:
     A constant heading bias or scale error alone only rotates/scales the map about the start (a consistent map,
     but with position error growing with the distance from the start); the random walk and the velocity bias make
     revisit lines inconsistent with earlier lines (what loop closures correct).
+
+    Errors that are not constant over a mission (zero by default; they break a back-end's constant-bias model):
+
+    - a heading-dependent course error ``heading_deviation_deg`` * sin(true course + phase): the one-cycle
+      deviation of a magnetic compass or a mis-calibrated DVL-to-INS alignment;
+    - a mis-modelled tidal current: a world-frame velocity error of magnitude ``current_error_mps`` whose
+      direction turns once per ``current_period_h`` (starting at ``current_phase_deg``, counter-clockwise).
     """
 
     enabled: bool = param(True, help="False = DR equals ground truth.")
@@ -235,6 +242,14 @@ class DrConfig:
     dvl_rate_hz: float = param(5.0, min=0.1, max=100.0, help="DVL sample rate (noise held per sample), Hz.")
     velocity_bias_mps: tuple[float, float] = param((0.002, -0.001), min=-1.0, max=1.0,
                                                    help="Constant world-frame (east, north) velocity bias, m/s.")
+    heading_deviation_deg: float = param(0.0, min=0.0, max=20.0, help="Heading-dependent course error amplitude "
+                                         "(compass deviation): deg * sin(course + heading_deviation_phase_deg).")
+    heading_deviation_phase_deg: float = param(0.0, min=-360.0, max=360.0, help="Phase of the course deviation, deg.")
+    current_error_mps: float = param(0.0, min=0.0, max=2.0, help="Mis-modelled tidal current: a world-frame "
+                                     "velocity error of this magnitude turning once per current_period_h, m/s.")
+    current_period_h: float = param(12.42, min=0.1, max=1000.0, help="Period of the current error's rotation, h.")
+    current_phase_deg: float = param(0.0, min=-360.0, max=360.0, help="Direction of the current error at the "
+                                     "mission start (ENU, counter-clockwise from east), deg.")
     depth_drift_m_per_h: float = param(0.05, min=-10.0, max=10.0, help="Pressure-depth linear drift, m/h.")
     tide_amplitude_m: float = param(0.3, min=0.0, max=10.0,
                                     help="Uncompensated tide in the pressure depth (sin, zero at start), m.")

@@ -40,6 +40,10 @@ def simulate_dr(cfg: DrConfig, t: np.ndarray, xyz_gt: np.ndarray, rpy_gt: np.nda
     sig = math.radians(cfg.heading_rw_deg_per_sqrt_h) / 60.0  # rad / sqrt(s)
     rw = np.concatenate([[0.0], np.cumsum(r_rw.standard_normal(K - 1) * sig * np.sqrt(dt))])
     course_err = math.radians(cfg.heading_bias_deg) + rw
+    if cfg.heading_deviation_deg:  # compass deviation: depends on the true course
+        course = np.arctan2(v_world_gt[:, 1], v_world_gt[:, 0])
+        course_err = course_err + math.radians(cfg.heading_deviation_deg) * np.sin(
+            course + math.radians(cfg.heading_deviation_phase_deg))
     # DVL noise held per DVL sample.
     dvl_idx = np.floor((t - t[0]) * cfg.dvl_rate_hz).astype(np.int64)
     n_dvl = int(dvl_idx[-1]) + 1
@@ -48,6 +52,9 @@ def simulate_dr(cfg: DrConfig, t: np.ndarray, xyz_gt: np.ndarray, rpy_gt: np.nda
     yaw_dr = rpy_gt[:, 2] + rw
     v_xy = (1.0 + cfg.velocity_scale_error) * _rot2(v_world_gt[:, :2], course_err)
     v_xy += _rot2(noise_b[:, :2], yaw_dr) + np.asarray(cfg.velocity_bias_mps)[None, :]
+    if cfg.current_error_mps:  # a mis-modelled tidal current, turning with time
+        a = math.radians(cfg.current_phase_deg) + 2 * np.pi * (t - t[0]) / (cfg.current_period_h * 3600.0)
+        v_xy += cfg.current_error_mps * np.column_stack([np.cos(a), np.sin(a)])
     xy = xyz_gt[0, :2] + np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (v_xy[1:] + v_xy[:-1]) * dt[:, None],
                                                                       axis=0)])
     tt = t - t[0]

@@ -136,6 +136,12 @@ PRESETS.update({
                                velocity_scale_error=5 * _DEMO.dr.velocity_scale_error,
                                velocity_bias_mps=tuple(5 * v for v in _DEMO.dr.velocity_bias_mps)),
     ),
+    "misnav": SimConfig(
+        name="misnav",
+        survey=_DEMO.survey, mbes=_DEMO.mbes,
+        dr=dataclasses.replace(_DEMO.dr, heading_deviation_deg=0.3, heading_deviation_phase_deg=30.0,
+                               current_error_mps=0.01, current_period_h=3.0, current_phase_deg=60.0),
+    ),
 })
 _LOW = PRESETS["low_relief"]
 PRESETS["noisy_mbes"] = dataclasses.replace(_LOW, name="noisy_mbes", mbes=dataclasses.replace(
@@ -153,6 +159,8 @@ DESCRIPTIONS: dict[str, str] = {
     "low_relief": "demo survey over a 130 m deep, low-relief seabed (~2 m within a 200 m submap) "
                   "with the rough, short-wavelength texture of real survey DEMs (spectral slope 3.0)",
     "weak_nav": "demo survey and terrain with 5x the demo's DR drift: large search region for loop closures",
+    "misnav": "demo survey and terrain whose DR errors are not constant: a heading-dependent compass deviation "
+              "(0.3 deg) and a mis-modelled current turning once in 3 h (1 cm/s): no constant bias explains them",
     "noisy_mbes": "low_relief with twice the MBES range noise: a multibeam noisier than the verifier was measured at",
 }
 
