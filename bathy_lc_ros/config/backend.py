@@ -41,7 +41,11 @@ class BackendConfig:
                                          "constant bias per mission; > 0 = a first-order Gauss-Markov bias (a "
                                          "variable per quarter of it, backend/dr_bias.py), so closures in one part "
                                          "of a mission correct the bias there and their estimate fades with time "
-                                         "away from them instead of scaling the whole mission.")
+                                         "away from them instead of scaling the whole mission. Measured "
+                                         "(SIMULATION, closures of default runs replayed): the constant bias is "
+                                         "best even where the DR errors are not constant (misnav seeds 0-2: ATE "
+                                         "6.1 / 4.3 / 5.9 m; tau 3600 s 6.7 / 4.6 / 6.5; 1200 s 7.6 / 5.5 / 7.0; "
+                                         "no bias 10.2 / 8.8 / 9.1), and on noisy_mbes seed 0 (4.3; 4.6; 5.5; 8.2)")
     dr_bias_scale_sigma: float = param(0.01, min=1e-6, max=0.5, help="DR bias prior: DVL scale factor sigma "
                                        "(0.01 = 1 %; DVL scale errors are typically 0.1-1 %).")
     dr_bias_course_sigma_deg: float = param(1.0, min=1e-4, max=30.0, help="DR bias prior: course bias sigma, deg "
