@@ -190,6 +190,21 @@ def test_shallow_seabed_config_errors():
         apply_overrides(get_preset("tiny"), {"survey": {"altitude_m": 5.0}})
 
 
+def test_depth_envelope_holds_the_vehicle_below_min_depth_over_a_shoal():
+    """A plan that would surface (55 m deep seabed, 50 m altitude) flies with survey.min_depth_m: the vehicle
+    holds that depth where it must, follows the seabed at its altitude elsewhere, never closer than min_altitude_m;
+    a seabed too shallow for that is a clear error."""
+    cfg = apply_overrides(get_preset("tiny"), {**MINI, "terrain": {"mean_depth_m": 55.0},
+                                               "survey": {**MINI["survey"], "min_depth_m": 8.0, "min_altitude_m": 10.0}})
+    m = simulate_mission(cfg, 0)
+    z = m.gt.poses[:, 2, 3]
+    alt = z - m.terrain.height(m.gt.poses[:, 0, 3], m.gt.poses[:, 1, 3])
+    assert z.max() <= -8.0 + 1e-6 and np.mean(z > -8.1) > 0.2  # held at the envelope for part of the mission
+    assert alt.min() >= 10.0 and np.median(alt[z < -8.5]) == pytest.approx(50.0, abs=3.0)  # elsewhere at 50 m
+    with pytest.raises(ConfigError, match="min_depth_m"):
+        simulate_mission(apply_overrides(cfg, {"terrain": {"mean_depth_m": 15.0}}), 0)
+
+
 def _straight(T=3600.0, rate=10.0, v=2.0, heading=0.7):
     t = np.arange(0.0, T + 1e-9, 1.0 / rate)
     vw = np.column_stack([np.full_like(t, v * math.cos(heading)), np.full_like(t, v * math.sin(heading)),

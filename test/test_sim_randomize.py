@@ -61,3 +61,20 @@ def test_a_randomized_preset_name_draws_its_variant_per_seed():
     assert v.terrain.mean_depth_m != get_preset("low_relief").terrain.mean_depth_m
     with pytest.raises(ConfigError, match="unknown preset 'nope'"):
         mission_preset("nope+rand", 0)
+
+
+def test_a_draw_over_a_shoal_holds_its_depth_instead_of_surfacing():
+    """Shallow seabed, steep regional slope, tall relief: following it at the drawn altitude would surface; the
+    randomiser's depth envelope (survey.min_depth_m) holds the vehicle at that depth over the shoal instead."""
+    import dataclasses
+    cfg = replace_section(get_preset("tiny"), survey=dict(num_lines=2, line_length_m=300.0), mbes=dict(num_beams=64))
+    rc = RandomizationConfig(depth_m=(50.0, 50.0), altitude_m=(34.0, 34.0), num_beams=(64, 64),
+                             amplitude_scale=(1.5, 1.5), regional_slope_deg=(2.0, 2.0))
+    v = randomized(cfg, 0, rc)
+    assert v.survey.min_depth_m == rc.min_depth_m > 0
+    with pytest.raises(ConfigError, match="above the sea surface"):
+        simulate_mission(dataclasses.replace(v, survey=dataclasses.replace(v.survey, min_depth_m=0.0)), 0)
+    m = simulate_mission(v, 0)
+    z = m.gt.poses[:, 2, 3]
+    alt = z - m.terrain.height(m.gt.poses[:, 0, 3], m.gt.poses[:, 1, 3])
+    assert z.max() == pytest.approx(-rc.min_depth_m) and alt.min() >= v.survey.min_altitude_m

@@ -143,7 +143,11 @@ class SurveyConfig:
                       "or constant depth.")
     altitude_m: float = param(50.0, min=10.0, max=100.0, help="Altitude above the seabed (altitude mode), m.")
     depth_m: float = param(550.0, min=1.0, max=5990.0, help="Vehicle depth (depth mode), m.")
-    min_altitude_m: float = param(20.0, min=5.0, max=100.0, help="Depth mode: error if the seabed is closer, m.")
+    min_altitude_m: float = param(20.0, min=5.0, max=100.0, help="Depth mode, or where altitude mode holds "
+                                  "min_depth_m: error if the seabed is closer, m.")
+    min_depth_m: float = param(0.0, min=0.0, max=1000.0, help="Altitude mode: the vehicle's depth envelope; where "
+                               "following the seabed at altitude_m would bring it shallower than this, it holds "
+                               "this depth (its altitude grows there), m. 0 = such a plan is an error.")
     follow_smoothing_m: float = param(40.0, min=1.0, max=1000.0,
                                       help="Altitude mode: Gaussian sigma of the followed seabed profile, m.")
     num_lines: int = param(4, min=1, max=200, help="Number of lawn-mower lines.")

@@ -50,6 +50,9 @@ class RandomizationConfig:
     amplitude_scale: tuple[float, float] = param((0.4, 2.5), min=0.01, max=10.0,
                                                  help="per-family relief amplitude factor, log-uniform")
     random_directions: bool = param(True, help="random line heading, slope and feature directions")
+    min_depth_m: float = param(5.0, min=0.0, max=100.0, help="the vehicle's depth envelope (survey.min_depth_m): "
+                               "over a shoal of the drawn relief it holds this depth, keeping at least half its "
+                               "altitude, instead of the draw being unflyable")
 
     def check(self) -> None:
         for f in dataclasses.fields(self):
@@ -77,7 +80,8 @@ def randomized(cfg: SimConfig, seed: int, rc: RandomizationConfig | None = None)
             "range_noise_m": u(rc.range_noise_m), "range_noise_frac": u(rc.range_noise_frac),
             "dropout_prob": u(rc.dropout_prob), "outlier_prob": u(rc.outlier_prob),
             "max_range_m": max(cfg.mbes.max_range_m, 3.0 * altitude)}
-    survey = {"mode": "altitude", "altitude_m": altitude, "roll_amplitude_deg": u(rc.roll_amplitude_deg)}
+    survey = {"mode": "altitude", "altitude_m": altitude, "roll_amplitude_deg": u(rc.roll_amplitude_deg),
+              "min_depth_m": rc.min_depth_m, "min_altitude_m": max(5.0, 0.5 * altitude)}  # over a shoal: hold depth
     if rc.random_directions:
         survey["line_heading_deg"] = u((0.0, 360.0))
     return dataclasses.replace(

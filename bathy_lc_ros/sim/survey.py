@@ -261,11 +261,20 @@ class VehicleMotion:
         seabed = terrain.height(xy[:, 0], xy[:, 1])
         if cfg.mode == "altitude":
             z = gaussian_filter1d(seabed, cfg.follow_smoothing_m / ds, mode="nearest") + cfg.altitude_m
+            if cfg.min_depth_m > 0.0 and z.max() > -cfg.min_depth_m:  # the depth envelope: hold min_depth_m
+                z = np.minimum(gaussian_filter1d(np.minimum(z, -cfg.min_depth_m), 0.25 * cfg.follow_smoothing_m / ds,
+                                                 mode="nearest"), -cfg.min_depth_m)
+                alt = z - seabed
+                if alt.min() < cfg.min_altitude_m:
+                    i = int(np.argmin(alt))
+                    raise ConfigError(f"survey.min_depth_m: {cfg.min_depth_m:g} m puts the vehicle {alt.min():.1f} m "
+                                      f"above the seabed at ({xy[i, 0]:.0f}, {xy[i, 1]:.0f}) (min_altitude_m "
+                                      f"{cfg.min_altitude_m:g}); the seabed is too shallow to survey")
             if z.max() > 0.0:
                 i = int(np.argmax(z))
                 raise ConfigError(f"survey.altitude_m: {cfg.altitude_m:g} m puts the vehicle {z.max():.1f} m above "
                                   f"the sea surface at ({xy[i, 0]:.0f}, {xy[i, 1]:.0f}) (seabed {-seabed[i]:.1f} m "
-                                  f"deep); lower the altitude or deepen terrain.mean_depth_m")
+                                  f"deep); lower the altitude, deepen terrain.mean_depth_m or set survey.min_depth_m")
         else:
             z = np.full_like(seabed, -cfg.depth_m)
             alt = z - seabed
