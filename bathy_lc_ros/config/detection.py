@@ -245,9 +245,10 @@ class VerificationConfig:
                                        "they are, with which every slope and sigma threshold here was measured. "
                                        "Measured (SIMULATION): at 12 the covariance at the true pose is about "
                                        "consistent at 1x and 2x MBES noise (horizontal NEES 1.5 / 1.8 of 2, vs 2.4 / "
-                                       "8.4 off), but published it makes the back-end's map worse (noisy_mbes seed 0 "
-                                       "6.55 -> 9.87 m, flat seed 0 12.64 -> 13.84 m): off until the DR bias's reach "
-                                       "is fixed (docs/verification.md, Known limit)")
+                                       "8.4 off); with the slope thresholds as a safety net only (0.003) it keeps fewer "
+                                       "closures, not better ones (noisy_mbes seed 0 at 941ad63: 15 kept, 13 within 2 m, "
+                                       "ATE 5.85 m vs the default's 26 / 22 / 4.30 m; sandwaves+rand seed 0: 3 gross vs "
+                                       "2): off (docs/verification.md, Known limit)")
     cluster_m: float = param(10.0, min=0.0, help="published covariance: cluster-robust (sandwich) over xy cells "
                              "of this size: residuals within a cell may be correlated (depth drift, tide, roll: a "
                              "smooth vertical misfit becomes a horizontal error over low slopes); 0 = independent")
