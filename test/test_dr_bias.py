@@ -163,6 +163,9 @@ def test_markov_transition_is_stationary_and_its_jacobians_exact():
     np.testing.assert_allclose(np.diag(C[:4, 4:]) / sig ** 2, a ** 3, rtol=1e-9)
     with pytest.raises(ValueError, match="Gauss-Markov"):
         bias_transition_factor(bias_key(0, 0), bias_key(0, 1), 1.0, sig)
+    from bathy_lc_ros.config.base import ConfigError, from_dict
+    with pytest.raises(ConfigError, match="dr_bias_correlation_s"):
+        from_dict(BackendConfig, {"dr_bias_correlation_s": 10.0})
 
 
 def test_markov_bias_keeps_clustered_closure_errors_local():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import param
+from .base import ConfigError, param
 
 
 @dataclass(frozen=True)
@@ -77,3 +77,8 @@ class BackendConfig:
                                       "and 5 % rolled back correct closures on the sandwaves preset).")
     self_check_abs_tol_m: float = param(0.05, min=0.0, max=10.0, help="Self-check: absolute tolerance, m.")
     self_check_cell_m: float = param(2.0, min=0.1, max=50.0, help="Self-check: height grid cell, m.")
+
+    def check(self) -> None:
+        if 0.0 < self.dr_bias_correlation_s < 60.0:
+            raise ConfigError(f"dr_bias_correlation_s: {self.dr_bias_correlation_s:g} s would add a bias variable "
+                              f"every {self.dr_bias_correlation_s / 4:g} s; use 0 (constant) or >= 60 s")
