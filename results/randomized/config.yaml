@@ -151,6 +151,7 @@ pipeline:
     min_closure_sigma_trans_m: 0.01
     min_closure_sigma_rot_deg: 0.01
     dr_bias: true
+    dr_bias_correlation_s: 0.0
     dr_bias_scale_sigma: 0.01
     dr_bias_course_sigma_deg: 1.0
     dr_bias_drift_sigma_mps: 0.01
