@@ -150,14 +150,14 @@ def test_simulation_is_deterministic_for_a_seed():
 
 
 def test_existing_presets_give_the_same_missions_as_before():
-    """Hash of a cut-down tiny mission computed BEFORE the hard-seabed families/presets were added."""
-    import hashlib
+    """A cut-down tiny mission against its reference (terrain, GT and DR tracks, ping stamps, points), sampled and
+    compared at float32 resolution (bit-exact hashes differ between CPUs: test/helpers/sim_reference.py)."""
+    from helpers.sim_reference import assert_matches, mission_fingerprint, reference, tiny_mission
 
-    m = simulate_mission(apply_overrides(get_preset("tiny"), MINI), 7)
-    h = hashlib.sha256()
-    for a in (m.terrain.heights, m.gt.poses, m.dr.poses, m.ping_stamps_ns, *[p.points for p in m.pings]):
-        h.update(np.ascontiguousarray(a).tobytes())
-    assert h.hexdigest()[:16] == "e2f81744e8d63c1c"
+    got, want = mission_fingerprint(tiny_mission()), reference()["tiny_mission"]
+    assert got["stamps"] == want["stamps"]
+    for k, tol in (("terrain", 1e-3), ("gt", 1e-4), ("dr", 1e-4), ("points", 1e-3)):
+        assert_matches(got[k], want[k], tol, k)
 
 
 @pytest.mark.parametrize("mode,altitude", [("altitude", 40.0), ("altitude", 50.0), ("depth", 45.0)])

@@ -1,7 +1,6 @@
 """Seabed height fields: bilinear queries, terrain families, mixing, determinism, config checks (the hard-seabed
 families and presets: test_sim_families.py)."""
 import dataclasses
-import hashlib
 
 import numpy as np
 import pytest
@@ -59,32 +58,20 @@ def test_mean_depth_spans_shallow_shelf_to_abyssal_plain(depth):
     assert t.info["depth_mean_m"] == pytest.approx(depth, abs=0.5)
 
 
-def _digest(*arrays) -> str:
-    h = hashlib.sha256()
-    for a in arrays:
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()[:16]
+# Existing families, parameters and seeds must keep giving the same terrain (committed results and the presets
+# depend on it). Compared on samples at float32 resolution, not a hash: the bits differ between CPUs
+# (test/helpers/sim_reference.py; regenerate only for a deliberate change).
+def test_existing_families_and_the_tiny_preset_terrain_are_the_same_as_before():
+    from helpers.sim_reference import assert_matches, family_terrain, fingerprint, reference, tiny_terrain
 
-
-# Computed with the simulator BEFORE the hard-seabed families (sandwave jitter/megaripples, trench, pipeline) were
-# added: existing families, parameters and seeds must keep giving bit-identical terrain (committed results and the
-# presets depend on it). numpy 2.4 / scipy pocketfft on x86-64; regenerate only for a deliberate change.
-_BEFORE = {
-    "fractal": "bcb61e9865eef00d", "lineations": "de3ec37320f2ec02", "ploughmarks": "15ec8ad0250bc2cb",
-    "sandwaves": "de0908144099deaa", "ridges": "b4cbea94c37bb709", "boulders": "9c4ba8cc8a7ab1d6",
-    "plain": "b6068f5ac340c39a",
-}
-
-
-def test_existing_families_and_the_tiny_preset_terrain_are_bit_identical_to_before():
-    from bathy_lc_ros.sim.presets import get_preset
-
-    t = generate_terrain(get_preset("tiny").terrain, (-60.0, 240.0, -40.0, 160.0), np.random.default_rng(11))
-    assert _digest(t.heights, t.backscatter) == "cdf363964faff0f8"
-    for fam, want in _BEFORE.items():
-        cfg = TerrainConfig(families=(fam,), ploughmark_density_per_km2=100.0, ridge_density_per_km2=30.0)
-        t = generate_terrain(cfg, (0.0, 300.0, 0.0, 200.0), np.random.default_rng(5))
-        assert _digest(t.heights, t.backscatter) == want, fam
+    ref = reference()
+    t = tiny_terrain()
+    for k, a in (("heights", t.heights), ("backscatter", t.backscatter)):
+        assert_matches(fingerprint(a), ref["tiny_terrain"][k], 1e-3, f"tiny {k}")
+    for fam, want in ref["families"].items():
+        f = family_terrain(fam)
+        for k, a in (("heights", f.heights), ("backscatter", f.backscatter)):
+            assert_matches(fingerprint(a), want[k], 1e-3, f"{fam} {k}")
     # New families spawn their streams after the old ones: mixing one in leaves the others' contribution as it was.
     a = _terrain(["fractal", "ridges"], seed=2, regional_slope_deg=0.0)
     b = _terrain(["fractal", "ridges", "trench", "pipeline"], [1.0, 1.0, 0.0, 0.0], seed=2, regional_slope_deg=0.0)
