@@ -37,7 +37,7 @@ pipeline:
     window_m: 100.0
     num_points: 8192
     presample_points: 16384
-    min_points: 8192
+    min_points: 4096
     seed: 0
     downsample: grid
     outlier_neighbors: 12
@@ -135,6 +135,7 @@ pipeline:
       distortion_refine: true
       distortion_prior_factor: 2.0
       distortion_max_sigmas: 5.0
+      information_normals_k: 0
       cluster_m: 10.0
       covariance_scale: 1.0
     seed: 0
@@ -150,6 +151,7 @@ pipeline:
     min_closure_sigma_trans_m: 0.01
     min_closure_sigma_rot_deg: 0.01
     dr_bias: true
+    dr_bias_correlation_s: 0.0
     dr_bias_scale_sigma: 0.01
     dr_bias_course_sigma_deg: 1.0
     dr_bias_drift_sigma_mps: 0.01
