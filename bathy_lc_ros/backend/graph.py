@@ -104,6 +104,12 @@ class PoseGraph(ClosureSelection):
             graph.add(bias_prior(bias_key(mission), self._bias_sigmas))
             self._bias_blocks[mission] = [int(stamp_ns), 0]
 
+    def _bias_block_at(self, mission: int, stamp_ns: int) -> int:
+        """The Gauss-Markov bias block of ``stamp_ns`` (blocks of a quarter correlation time from the first submap;
+        negative before it)."""
+        block_s = self.config.dr_bias_correlation_s / BLOCKS_PER_TAU
+        return int((int(stamp_ns) - self._bias_blocks[mission][0]) * 1e-9 // block_s)
+
     def _bias_block_key(self, mission: int, stamp_ns: int, graph: gtsam.NonlinearFactorGraph,
                         values: gtsam.Values) -> int:
         """The bias key in force at ``stamp_ns``: the constant bias, or the Gauss-Markov block of that time (the
@@ -111,10 +117,9 @@ class PoseGraph(ClosureSelection):
         tau = self.config.dr_bias_correlation_s
         if tau <= 0.0:
             return bias_key(mission)
-        start, last = self._bias_blocks[mission]
-        block_s = tau / BLOCKS_PER_TAU
-        block = max(int((stamp_ns - start) * 1e-9 // block_s), last)
-        a = markov_coefficient(block_s, tau)
+        last = self._bias_blocks[mission][1]
+        block = max(self._bias_block_at(mission, stamp_ns), last)
+        a = markov_coefficient(tau / BLOCKS_PER_TAU, tau)
         for k in range(last + 1, block + 1):
             prev_key = bias_key(mission, k - 1)
             init = a * self._estimate.atVector(prev_key) if self._estimate.exists(prev_key) else np.zeros(4)
@@ -148,10 +153,9 @@ class PoseGraph(ClosureSelection):
         blocks = self._bias_blocks.get(mission)
         if not blocks:
             return None
-        start, block = blocks
-        tau = self.config.dr_bias_correlation_s
-        if stamp_ns is not None and tau > 0.0:
-            block = min(max(int((int(stamp_ns) - start) * 1e-9 // (tau / BLOCKS_PER_TAU)), 0), block)
+        block = blocks[1]
+        if stamp_ns is not None and self.config.dr_bias_correlation_s > 0.0:
+            block = min(max(self._bias_block_at(mission, stamp_ns), 0), block)
         return read_bias(self._estimate, bias_key(mission, block))
 
     def add_prior_map(self, submaps, config=None, dr: dict | None = None, closures=()) -> None:

@@ -81,4 +81,4 @@ class BackendConfig:
     def check(self) -> None:
         if 0.0 < self.dr_bias_correlation_s < 60.0:
             raise ConfigError(f"dr_bias_correlation_s: {self.dr_bias_correlation_s:g} s would add a bias variable "
-                              f"every {self.dr_bias_correlation_s / 4:g} s; use 0 (constant) or >= 60 s")
+                              f"every quarter of it; use 0 (constant) or >= 60 s")
