@@ -31,7 +31,7 @@ from bathy_lc_ros.learning import ops  # noqa: E402
 from bathy_lc_ros.learning.embed import SubmapEmbedder  # noqa: E402
 from bathy_lc_ros.learning.model import make_input, select_candidates  # noqa: E402
 from bathy_lc_ros.ingest.odometry import OdometryBuffer  # noqa: E402
-from bathy_lc_ros.submaps import SubmapBuilder  # noqa: E402
+from bathy_lc_ros.ingest.submaps import SubmapBuilder  # noqa: E402
 
 
 def mission_submaps(n: int, seed: int = 0):

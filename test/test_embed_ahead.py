@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from bathy_lc_ros.embed_ahead import EmbedAhead
+from bathy_lc_ros.pipeline.embed_ahead import EmbedAhead
 from bathy_lc_ros.types import Submap, SubmapFeatures
 
 

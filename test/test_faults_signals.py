@@ -1,6 +1,6 @@
 """Interrupting `bathy-lc process` (SIGINT, SIGTERM) at seeded random points leaves a readable output bag.
 
-The contract (pipeline.py, commands/process.py): on SIGINT / SIGTERM the run stops, writes the results found so
+The contract (pipeline/offline.py, commands/process.py): on SIGINT / SIGTERM the run stops, writes the results found so
 far (every closure already emitted, the submaps, the corrected path) and closes the bag; exit code 130, no
 traceback.
 
@@ -39,7 +39,7 @@ import sys
 import numpy as np
 from scipy.spatial import cKDTree
 
-import bathy_lc_ros.pipeline as pipeline
+import bathy_lc_ros.pipeline.offline as pipeline
 from bathy_lc_ros.types import SubmapFeatures
 
 CELL, RADIUS, WIDTH = 8.0, 70.0, 16

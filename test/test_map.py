@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from bathy_lc_ros import mapping
+from bathy_lc_ros.products import grid as mapping
 from bathy_lc_ros.cli import main as cli_main
 from helpers.processed import small_processed
 

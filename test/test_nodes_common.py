@@ -21,7 +21,7 @@ from bathy_lc_ros.nodes.travel import TravelOdometer, TravelResolver
 from bathy_lc_ros.nodes.validation import (LOOP_CLOSURE, ODOMETRY, POINTCLOUD2, SUBMAP, TF_MESSAGE, BadMessage,
                                            check_odometry, check_ping, decode)
 from bathy_lc_ros.ingest.odometry import OdometryBuffer
-from bathy_lc_ros.submaps import SubmapBuilder
+from bathy_lc_ros.ingest.submaps import SubmapBuilder
 from bathy_lc_ros.types import LoopClosure, Submap, SubmapFeatures
 
 NS = 10**9

@@ -210,7 +210,7 @@ def test_two_concurrent_runs_leave_one_valid_bag_or_a_clear_error(setup, tmp_pat
 
 
 def test_read_only_output_fails_before_any_work(setup, tmp_path, capsys, monkeypatch):
-    import bathy_lc_ros.pipeline as pipeline
+    import bathy_lc_ros.pipeline.offline as pipeline
 
     ro = tmp_path / "ro"
     ro.mkdir()

@@ -5,7 +5,7 @@ import pytest
 from bathy_lc_ros import geometry as geo
 from bathy_lc_ros.config.submaps import SubmapConfig
 from bathy_lc_ros.ingest.odometry import OdometryBuffer
-from bathy_lc_ros.submaps import SubmapBuilder
+from bathy_lc_ros.ingest.submaps import SubmapBuilder
 
 
 def seabed(x, y):
@@ -95,7 +95,7 @@ def test_odometry_buffer_interpolates_and_tolerates_disorder():
 
 
 def test_spike_filter_removes_planted_outliers_and_keeps_sloped_seabed(rng):
-    from bathy_lc_ros.submaps import spike_mask
+    from bathy_lc_ros.ingest.submaps import spike_mask
     xy = rng.uniform(-100, 100, size=(16000, 2))
     z = seabed(xy[:, 0], xy[:, 1]) + 0.5 * xy[:, 0]  # a 27 deg slope plus relief
     P = np.column_stack([xy, z])
@@ -110,7 +110,7 @@ def test_spike_filter_removes_planted_outliers_and_keeps_sloped_seabed(rng):
 def test_grid_sample_is_even_like_fps_and_exact_in_count(rng):
     from scipy.spatial import cKDTree
 
-    from bathy_lc_ros.submaps import farthest_point_sample, grid_sample
+    from bathy_lc_ros.ingest.submaps import farthest_point_sample, grid_sample
     # MBES-like density: a dense nadir strip plus sparse outer beams
     P = np.concatenate([np.column_stack([rng.uniform(-100, 100, 9000), rng.normal(0, 15, 9000)]),
                         rng.uniform(-100, 100, (4000, 2))])

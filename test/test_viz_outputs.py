@@ -1,4 +1,4 @@
-"""/loop_closures/markers and /slam/map_cloud: the pure builders (bathy_lc_ros.viz) and what `process` writes.
+"""/loop_closures/markers and /slam/map_cloud: the pure builders (bathy_lc_ros.products.viewer) and what `process` writes.
 
 The output bag of a small simulated mission (helpers/processed.py) must hold both topics with their ROS types;
 decoded (with our typestore and with the rosidl-generated classes a viewer uses), the last MarkerArray has one
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from bathy_lc_ros import geometry as geo
-from bathy_lc_ros import viz
+from bathy_lc_ros.products import viewer as viz
 from bathy_lc_ros.config.viz import VizConfig
 from bathy_lc_ros.io import messages as M
 from bathy_lc_ros.io.bags import BagReader

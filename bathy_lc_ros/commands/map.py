@@ -31,7 +31,7 @@ def run(args) -> int:
     from ..cli import UserError
     from ..config.viz import MapConfig
     from ..io.outputs import StagedFile
-    from .. import mapping
+    from ..products import grid as mapping
 
     if not (math.isfinite(args.resolution) and args.resolution > 0):
         raise UserError(f"--resolution must be a positive number of metres, got {args.resolution:g}")

@@ -27,7 +27,7 @@ def add_arguments(p) -> None:
 
 def _as_submap(P: np.ndarray, T: np.ndarray | None, sid: int, cfg):
     from .. import geometry as geo
-    from ..submaps import downsample
+    from ..ingest.submaps import downsample
     from ..types import Submap
 
     if T is None:

@@ -65,7 +65,7 @@ def stage_outputs(args, inputs: list) -> list:
 def run(args) -> int:
     from ..cli import UserError
     from ..pipeline import OfflinePipeline
-    from ..reporting import print_summary, summary_dict, write_report
+    from ..products.report import print_summary, summary_dict, write_report
 
     cfg = load_pipeline_config(args.config, args.weights, args.prior_map, args.prior_map_offset_m)
     if not args.input_bag.exists():

@@ -145,7 +145,7 @@ def test_set_figure(data, ts, path: Path) -> Path:
 def trajectory_figures(online: dict, out_dir: Path) -> list[Path]:
     """Per method the map (DR / corrected / GT + closures, via the pipeline's figure: trajectories_<method>.png),
     and the position error over time of DR and every method's corrected trajectory (position_error.png)."""
-    from ..figures import trajectory_figure
+    from ..products.figures import trajectory_figure
     from .metrics import ate
 
     out_dir = Path(out_dir)

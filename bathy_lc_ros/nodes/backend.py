@@ -35,7 +35,7 @@ from rclpy.node import Node
 
 from ..io import messages as M
 from ..io.typestore import serialize
-from ..viz import map_cloud_msg
+from ..products.viewer import map_cloud_msg
 from .backend_core import BackendCore
 from .diagnostics import Counters, DiagnosticsPublisher
 from .params import declare_parameters

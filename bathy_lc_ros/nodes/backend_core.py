@@ -10,7 +10,7 @@ import numpy as np
 
 from ..config.pipeline import PipelineConfig
 from ..types import LoopClosure, Submap, Trajectory
-from ..viz import closure_lines, closure_marker_array, map_mosaic, reduce_submap
+from ..products.viewer import closure_lines, closure_marker_array, map_mosaic, reduce_submap
 from .params import RosConfig
 from .sequencing import SubmapSequencer, push_submap
 from .travel import TravelResolver
@@ -22,7 +22,7 @@ STREAMS = ("submaps", "loop_closures", "odom")
 
 class BackendCore:
     """Submaps + loop closures (+ DR) → iSAM2 pose graph → corrected path, submap poses, map → odom, and the
-    visualisation outputs (closure markers, the corrected map cloud: :mod:`bathy_lc_ros.viz`).
+    visualisation outputs (closure markers, the corrected map cloud: :mod:`bathy_lc_ros.products.viewer`).
 
     Closures whose submaps have not arrived yet wait (at most ``ros.closure_wait``); a closure naming a
     submap id that can no longer arrive (below the newest one in the graph and absent) is rejected.

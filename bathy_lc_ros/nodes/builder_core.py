@@ -68,7 +68,7 @@ class BuilderCore:
 
     Pings wait in a bounded FIFO (``ros.ping_queue``) until the DR buffer covers their stamp (the buffer keeps
     what the oldest waiting ping needs); they are then interpolated and fed to
-    :class:`~bathy_lc_ros.submaps.SubmapBuilder` in arrival order (a ping not after the previous one is
+    :class:`~bathy_lc_ros.ingest.submaps.SubmapBuilder` in arrival order (a ping not after the previous one is
     dropped as ``out_of_order``, one without bracketing DR as ``no_dr``, as `bathy-lc process` skips them).
     On arrival, a ping or DR sample older than the newest DR sample minus ``ros.dr_window_s`` is
     ``stale_stamp``; one further than ``ros.max_future_s`` ahead of its own stream (unless the next one
@@ -202,7 +202,7 @@ class BuilderCore:
         """
         if self.builder is not None:
             return "ok"
-        from ..submaps import SubmapBuilder
+        from ..ingest.submaps import SubmapBuilder
 
         f = self.cfg.frames
         if frame == f.odom:

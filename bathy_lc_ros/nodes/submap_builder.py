@@ -13,7 +13,7 @@ Publishes:
     ``bad.<stream>.<reason>`` counts, queue depths, the extrinsic in use.
 
 Pings wait (bounded, ``ros.ping_queue``) until DR covers their stamp, are interpolated like `bathy-lc process`
-does and fed to the same :class:`~bathy_lc_ros.submaps.SubmapBuilder`, so the submaps are identical on the same
+does and fed to the same :class:`~bathy_lc_ros.ingest.submaps.SubmapBuilder`, so the submaps are identical on the same
 stream. Bad messages are logged (throttled), counted and dropped; the node keeps running. With
 ``use_sim_time`` a backwards jump of /clock (a looped replay) starts a new session (submap ids keep growing).
 """

@@ -6,7 +6,7 @@ ping and at least ``min_travel_separation_m`` of DR travel before the target) wh
 ``[min, max]`` m away (paper: 20-70 m) → positive pairs (kept when the clouds truly overlap in GT); as many
 random negative pairs with no GT overlap, drawn among these clouds first. Clouds are cut like submaps:
 DR-georeferenced pings within ``submaps.window_m`` of DR travel of the centre ping, within ``submaps.radius_m``
-(xy) of its DR position, downsampled to ``submaps.num_points`` with :func:`bathy_lc_ros.submaps.downsample`;
+(xy) of its DR position, downsampled to ``submaps.num_points`` with :func:`bathy_lc_ros.ingest.submaps.downsample`;
 the cloud frame is the DR pose of base_link at the centre ping.
 
 Methods: ``ours`` (embed each cloud once, match_features, accepted with >= min_matches; RANSAC + SVD coarse

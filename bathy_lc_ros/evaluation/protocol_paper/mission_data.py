@@ -9,7 +9,7 @@ import numpy as np
 
 from ... import geometry as geo
 from ...config.submaps import SubmapConfig
-from ...submaps import downsample
+from ...ingest.submaps import downsample
 from ...types import Submap, Trajectory
 from ..ground_truth import GroundTruth, GroundTruthError, interpolate_poses, read_ground_truth, read_odometry
 

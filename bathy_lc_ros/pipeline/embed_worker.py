@@ -1,4 +1,5 @@
-"""The embedding worker process: ``python -m bathy_lc_ros.embed_worker`` serves SubmapEmbedder over its stdin/stdout.
+"""The embedding worker process: ``python -m bathy_lc_ros.pipeline.embed_worker`` serves SubmapEmbedder over its
+stdin/stdout.
 
 Protocol (pickle frames, private to :class:`EmbedWorker`): first ``kwargs`` for SubmapEmbedder, answered with
 ``("ok", None)`` or ``("error", exc)``; then one ``Submap`` per request, answered in order with
@@ -45,7 +46,7 @@ def serve() -> int:
 def _serve(inp, reply) -> int:
     try:
         kwargs = pickle.load(inp)
-        from .learning.embed import SubmapEmbedder
+        from ..learning.embed import SubmapEmbedder
         embed = SubmapEmbedder(**kwargs)
     except EOFError:
         return 0
@@ -73,7 +74,8 @@ class EmbedWorker:
     def __init__(self, embedder_kwargs: dict):
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)  # the same imports as this process
-        self._proc = subprocess.Popen([sys.executable, "-m", "bathy_lc_ros.embed_worker"], stdin=subprocess.PIPE,
+        self._proc = subprocess.Popen([sys.executable, "-m", "bathy_lc_ros.pipeline.embed_worker"],
+                                      stdin=subprocess.PIPE,
                                       stdout=subprocess.PIPE, env=env)
         self._futures: deque[Future] = deque()
         self._lock = threading.Lock()

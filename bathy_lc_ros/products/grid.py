@@ -19,7 +19,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .types import Submap
+from ..types import Submap
 
 
 class MapInputError(ValueError):
@@ -45,9 +45,9 @@ def read_output_bag(path: str | Path, submaps_topic: str = "/submaps",
                     poses_topic: str = "/slam/submap_poses") -> MapInput:
     """Submaps and corrected poses of an output bag of `bathy-lc process`; MapInputError / BagError naming the
     problem."""
-    from .io import messages as M
-    from .io.bags import BagReader
-    from .io.typestore import SUBMAP
+    from ..io import messages as M
+    from ..io.bags import BagReader
+    from ..io.typestore import SUBMAP
 
     with BagReader(path) as r:
         topics = r.topics
@@ -308,7 +308,7 @@ def write_map_png(path: str | Path, grids: dict[str, Grid], shown: str, georef: 
     import matplotlib.pyplot as plt
     from matplotlib import colors as mcolors
 
-    from .config.viz import MapConfig
+    from ..config.viz import MapConfig
 
     cfg = cfg or MapConfig()
     g = grids[shown]

@@ -14,22 +14,22 @@ from typing import Callable
 
 import numpy as np
 
-from .backend import PoseGraph
-from .backend.self_check import SelfCheckedGraph
-from .config.pipeline import PipelineConfig
-from .detection.detector import LoopClosureDetector
-from .embed_ahead import EmbedAhead
-from .io import messages as M
-from .io.bags import BagError, BagWriter
-from .io.typestore import LOOP_CLOSURE, SUBMAP, SUBMAP_FEATURES
-from .ingest.health import InputHealth
-from .ingest.mission_bag import (InputStats, first_ping_frame, iter_pings, no_submap_reason, open_mission, read_dr,
+from ..backend import PoseGraph
+from ..backend.self_check import SelfCheckedGraph
+from ..config.pipeline import PipelineConfig
+from ..detection.detector import LoopClosureDetector
+from ..io import messages as M
+from ..io.bags import BagError, BagWriter
+from ..io.typestore import LOOP_CLOSURE, SUBMAP, SUBMAP_FEATURES
+from ..ingest.health import InputHealth
+from ..ingest.mission_bag import (InputStats, first_ping_frame, iter_pings, no_submap_reason, open_mission, read_dr,
                                  read_extrinsic)
-from .ingest.odometry import OdometryBuffer
-from .ingest.prior_map import PriorMap, load_prior_maps, split_id, to_message_ids, weights_sha256
-from .submaps import SubmapBuilder
-from .types import LoopClosure, Submap, SubmapFeatures, Trajectory
-from .viz import reduce_submap, write_viz
+from ..ingest.odometry import OdometryBuffer
+from ..ingest.prior_map import PriorMap, load_prior_maps, split_id, to_message_ids, weights_sha256
+from ..ingest.submaps import SubmapBuilder
+from ..types import LoopClosure, Submap, SubmapFeatures, Trajectory
+from ..products.viewer import reduce_submap, write_viz
+from .embed_ahead import EmbedAhead
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +55,7 @@ class PipelineResult:
 
 
 def default_embedder(cfg: PipelineConfig) -> Callable[[Submap], SubmapFeatures]:
-    from .learning.embed import SubmapEmbedder  # torch only when needed
+    from ..learning.embed import SubmapEmbedder  # torch only when needed
 
     return SubmapEmbedder(weights_path=cfg.embedding.weights or None, device=cfg.embedding.device,
                           num_threads=cfg.embedding.num_threads)
@@ -317,6 +317,6 @@ def _as_dict(stats) -> dict:
 
 
 def _progress(total: int, enabled: bool):
-    from .progress import progress_bar  # a tqdm bar on a terminal, a line every 5 % in a log
+    from ..progress import progress_bar  # a tqdm bar on a terminal, a line every 5 % in a log
 
     return progress_bar(total=total, unit="ping", desc="process", enabled=enabled)

@@ -18,7 +18,7 @@ from typing import Mapping, NamedTuple
 
 import numpy as np
 
-from .config.viz import VizConfig
+from ..config.viz import VizConfig
 
 MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
@@ -67,7 +67,7 @@ def marker_id(source_id: int, target_id: int) -> int:
 
 def closure_marker_array(lines: list[ClosureLine], stamp_ns: int, frame_id: str, cfg: VizConfig | None = None):
     """The MarkerArray (typestore object) of ``lines``; see the module docstring."""
-    from .io import messages as M
+    from ..io import messages as M
 
     cfg = cfg or VizConfig()
     T = M.typestore().types
@@ -150,7 +150,7 @@ def map_mosaic(clouds: Mapping[int, np.ndarray], poses_map: Mapping[int, np.ndar
 
 def map_cloud_msg(points: np.ndarray, stamp_ns: int, frame_id: str):
     """sensor_msgs/PointCloud2 (typestore object) of the mosaic, float32 x y z in ``frame_id``."""
-    from .io import messages as M
+    from ..io import messages as M
 
     return M.xyz_cloud(stamp_ns, frame_id, np.asarray(points, dtype=np.float32).reshape(-1, 3))
 

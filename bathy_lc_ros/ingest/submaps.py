@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import geometry as geo
-from .config.submaps import SubmapConfig
-from .types import Submap
+from .. import geometry as geo
+from ..config.submaps import SubmapConfig
+from ..types import Submap
 
 log = logging.getLogger(__name__)
 

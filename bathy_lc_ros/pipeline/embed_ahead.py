@@ -12,7 +12,7 @@ from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Callable, Iterator
 
-from .types import Submap, SubmapFeatures
+from ..types import Submap, SubmapFeatures
 
 class EmbedAhead:
     """``submit(submap)``; ``ready()`` yields the submaps whose features are done, in order; ``drain()`` waits.

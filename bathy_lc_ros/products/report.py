@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .config.base import dump_yaml
-from .config.pipeline import PipelineConfig
-from .ingest.prior_map import split_id
-from .pipeline import PipelineResult
+from ..config.base import dump_yaml
+from ..config.pipeline import PipelineConfig
+from ..ingest.prior_map import split_id
+from ..pipeline.offline import PipelineResult
 
 
 def summary_dict(res: PipelineResult, cfg: PipelineConfig, input_bag, output_bag) -> dict:

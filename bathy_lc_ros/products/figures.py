@@ -9,9 +9,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import geometry as geo  # noqa: E402
-from .detection.consistency import consistency_rms  # noqa: E402
-from .detection.matching import match_features  # noqa: E402
+from .. import geometry as geo  # noqa: E402
+from ..detection.consistency import consistency_rms  # noqa: E402
+from ..detection.matching import match_features  # noqa: E402
 
 
 def _depth_grid(clouds: list[np.ndarray], cell: float = 4.0):
