@@ -7,7 +7,7 @@ import pytest
 
 from bathy_lc_ros import geometry as geo
 from bathy_lc_ros.config.drift import DriftConfig
-from bathy_lc_ros.verification.drift import DriftModel, DriftTrack, mahalanobis2
+from bathy_lc_ros.verification.drift import DriftModel, DriftScale, DriftTrack, mahalanobis2
 
 
 def straight_track(length_m: float, spacing_m: float) -> list[np.ndarray]:
@@ -65,3 +65,50 @@ def test_prefix_sums_match_monte_carlo_compounding_with_turns():
 def test_mahalanobis_of_a_known_offset():
     C = np.diag([4.0, 9.0, 1.0, 1e-4, 1e-4, 1e-4])
     assert mahalanobis2(np.array([2.0, 3.0, 0, 0, 0, 0]), C) == pytest.approx(2.0)
+
+
+def _pair_covariances(rng, n):
+    """n DR covariances of pairs from the drift model: random travel 200-3000 m, random turns between them."""
+    track = DriftTrack(DriftModel(DriftConfig()))
+    T = np.eye(4)
+    for i in range(n + 1):
+        T = T @ geo.make_T(geo.rot_z(rng.uniform(-np.pi, np.pi)), [rng.uniform(200, 3000), 0, 0])
+        track.add(i, T)
+    return [track.relative_covariance(0, i) for i in range(1, n + 1)]
+
+
+@pytest.mark.parametrize("true_sigma", [0.6, 1.0, 2.0])
+def test_drift_scale_recovers_how_far_dr_really_is_off(true_sigma):
+    """Residuals drawn from true_sigma^2 x the model's covariance: the learned sigma scale is true_sigma
+    (within 15 % after 60 closures; the median of a chi-square sample)."""
+    rng = np.random.default_rng(7)
+    est = DriftScale(min_closures=5, min_sigma=0.25, max_sigma=5.0)
+    for C in _pair_covariances(rng, 60):
+        est.add(rng.multivariate_normal(np.zeros(6), true_sigma ** 2 * C), C)
+    assert est.sigma_scale == pytest.approx(true_sigma, rel=0.15)
+
+
+def test_drift_scale_waits_holds_its_bounds_and_shrugs_off_one_wrong_closure():
+    rng = np.random.default_rng(3)
+    Cs = _pair_covariances(rng, 12)
+    est = DriftScale(min_closures=5, min_sigma=0.5, max_sigma=3.0)
+    for C in Cs[:4]:
+        est.add(np.zeros(6), C)
+    assert est.variance_scale == 1.0  # 4 < min_closures: the model as configured
+    est.add(np.zeros(6), Cs[4])
+    assert est.sigma_scale == 0.5  # DR exact: held at min_sigma
+    big = DriftScale(min_closures=5, min_sigma=0.5, max_sigma=3.0)
+    for C in Cs[:5]:
+        big.add(10.0 * np.sqrt(np.diag(C)), C)  # 10 sigma in x, y, yaw each
+    assert big.sigma_scale == 3.0
+    one_wrong = DriftScale(min_closures=5, min_sigma=0.1, max_sigma=20.0)
+    h = [0, 1, 5]
+    for k, C in enumerate(Cs[:11]):
+        delta = np.zeros(6)
+        delta[h] = np.linalg.cholesky(C[np.ix_(h, h)]) @ np.r_[1.0, 0, 0] * (30.0 if k == 5 else 1.0)
+        assert one_wrong.add(delta, C) == pytest.approx(900.0 if k == 5 else 1.0)  # d2 1, one at 900
+    assert one_wrong.variance_scale == pytest.approx(1.0 / 2.366, rel=0.01)  # the median: the wrong one is ignored
+    with pytest.raises(ValueError, match="not finite"):
+        est.add(np.full(6, np.nan), Cs[0])
+    with pytest.raises(ValueError, match="min_sigma"):
+        DriftScale(min_closures=5, min_sigma=1.5, max_sigma=3.0)

@@ -128,6 +128,15 @@ class VerificationConfig:
                                      "no hypothesis of the pair passed without it: DR bends submaps of different "
                                      "headings differently (e.g. a current shears opposite lines oppositely), so "
                                      "the best rigid fit can turn while the compass yaw is right")
+    dr_scale_learning: bool = param(False, help="learn DR's real quality from the closures accepted so far "
+                                    "(verification/drift.py DriftScale): once dr_scale_min_closures are in, the "
+                                    "drift model's covariance of every later pair (the DR gate, the correlation "
+                                    "search's reach, the candidate search when wider) is scaled so that their DR "
+                                    "residuals (x, y, yaw) are chi-square; within dr_scale_min_sigma .. "
+                                    "dr_scale_max_sigma (sigma factors). Not used onto prior maps")
+    dr_scale_min_closures: int = param(5, min=1, help="closures before the learned DR scale is used")
+    dr_scale_min_sigma: float = param(0.5, min=0.05, max=1.0, help="the learned DR sigma scale is at least this")
+    dr_scale_max_sigma: float = param(3.0, min=1.0, max=20.0, help="the learned DR sigma scale is at most this")
     ransac_hypotheses: int = param(3, min=1, max=20, help="distinct RANSAC hypotheses refined by GICP (repetitive "
                                    "seabed gives several)")
     try_dr_prior: bool = param(True, help="also refine GICP from the DR relative pose (one more hypothesis)")

@@ -17,13 +17,13 @@ import numpy as np
 
 from ..config.detection import DetectionConfig
 from ..config.drift import DriftConfig
-from ..geometry import is_rigid
+from ..geometry import inv, is_rigid, se3_delta
 from ..types import LoopClosure, Submap, SubmapFeatures
 from .candidates import CentreIndex
 from ..verification.surface import Surface, build_surface
 from .matching import check_features, match_features
 from .prior_map import PriorMapSearch
-from ..verification.drift import horizontal_sigma
+from ..verification.drift import DriftScale, horizontal_sigma
 from .verify import PairVerifier
 
 STAGES = ("embed", "candidates", "matching", "coarse", "gicp", "refine", "verification", "total")
@@ -43,6 +43,7 @@ class DetectorStats:
     closures: int = 0  # loop closures returned
     prior_candidates_tested: int = 0  # prior-map candidates whose features were matched
     prior_closures: int = 0  # of the closures, onto a prior map
+    dr_sigma_scale: float = 1.0  # the learned DR scale in use (verification.dr_scale_learning; 1: the model)
     rejected: Counter = field(default_factory=Counter)  # reason (REJECT_REASONS) → count
     time_s: dict = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))  # totals
     last_time_s: dict = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))  # last add_submap
@@ -78,6 +79,9 @@ class LoopClosureDetector:
         self.pair_score = pair_score
         self.drift = DriftModel(drift)
         self.track = DriftTrack(self.drift)  # DR uncertainty between any two submaps
+        v = config.verification
+        self.dr_scale = (DriftScale(v.dr_scale_min_closures, v.dr_scale_min_sigma, v.dr_scale_max_sigma)
+                         if v.dr_scale_learning else None)  # DR's real quality, from the closures accepted
         self.embed = embed
         self.stats = DetectorStats()
         self.last_outcomes: list[CandidateOutcome] = []
@@ -112,7 +116,8 @@ class LoopClosureDetector:
             return []
 
         def grow(travel: float) -> float:
-            return min(c.search_radius_max_m, c.search_radius_base_m + c.search_sigmas * self.drift.sigma_xy(travel))
+            sigma = self.drift.sigma_xy(travel) * max(1.0, self.stats.dr_sigma_scale)  # never narrower than the model
+            return min(c.search_radius_max_m, c.search_radius_base_m + c.search_sigmas * sigma)
 
         xy = s.T_odom_submap[:2, 3]
         excluded = set(self._recent) if c.exclude_last_k > 0 else set()
@@ -151,8 +156,8 @@ class LoopClosureDetector:
                   score: float = float("nan"), C_dr: np.ndarray | None = None,
                   max_sigma_m: float = float("inf")) -> None:
         t0 = time.perf_counter()
-        if C_dr is None:
-            C_dr = self.track.relative_covariance(t.id, s.id)
+        if C_dr is None:  # within the mission: the drift model, scaled by what the closures so far showed
+            C_dr = self.track.relative_covariance(t.id, s.id) * self.stats.dr_sigma_scale ** 2
         surface = self._surface(t)
         self.stats._add("verification", time.perf_counter() - t0)
         before = dict(self._verifier.time_s)
@@ -168,6 +173,16 @@ class LoopClosureDetector:
         self.stats.closures += 1
         self.last_outcomes.append(CandidateOutcome(t.id, n_matches, "closure", v.closure.consistency_rms_before,
                                                    v.closure.consistency_rms_after, score))
+
+    def _learn_dr_scale(self, s: Submap, closures: list[LoopClosure]) -> None:
+        """Each closure of ``s`` within the mission tells how far DR really was off (verification.dr_scale_learning)."""
+        if self.dr_scale is None:
+            return
+        for lc in closures:
+            t = self._submaps[lc.target_id]
+            T_dr = inv(t.T_odom_submap) @ s.T_odom_submap
+            self.dr_scale.add(se3_delta(T_dr, lc.T_target_source), self.track.relative_covariance(t.id, s.id))
+        self.stats.dr_sigma_scale = self.dr_scale.sigma_scale
 
     def _demote(self, target_id: int) -> None:
         """A verified closure not kept (a stronger one of the same source was): its outcome becomes not_best."""
@@ -231,6 +246,7 @@ class LoopClosureDetector:
 
         closures: list[LoopClosure] = []
         self._register_ranked(submap, self._submaps, accepted, few, closures, learned=learned)
+        self._learn_dr_scale(submap, closures)
         if self.prior.maps:
             closures += self._prior_closures(submap, fs)
 

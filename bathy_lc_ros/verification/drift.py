@@ -84,6 +84,48 @@ class DriftTrack:
         return 0.5 * (C + C.T)
 
 
+
+HORIZONTAL = (0, 1, 5)  # x, y, yaw of a (6,) tangent vector: what DR drifts in (depth, roll, pitch are measured)
+
+
+class DriftScale:
+    """DR's real quality, learned from the loop closures accepted so far: the factor on the drift model's
+    covariance that makes their DR residuals (x, y, yaw) chi-square distributed, the median of
+    ``delta^T C^-1 delta`` over its median under the model (2.37, 3 dof). A robust median, so one wrong closure
+    moves it little; 1 until ``min_closures`` are in, then held within [min_sigma, max_sigma]^2. A drift model
+    set for a worse navigation suite than the vehicle's gives < 1 (a tighter DR gate: fewer DR-plausible wrong
+    poses on periodic seabed), one set for a better suite > 1 (correct closures no longer dr_implausible)."""
+
+    def __init__(self, min_closures: int = 5, min_sigma: float = 0.5, max_sigma: float = 3.0):
+        if not (0 < min_sigma <= 1.0 <= max_sigma and min_closures >= 1):
+            raise ValueError(f"need min_closures >= 1 and 0 < min_sigma <= 1 <= max_sigma, got {min_closures}, "
+                             f"{min_sigma}, {max_sigma}")
+        self.min_closures, self.min_sigma, self.max_sigma = int(min_closures), float(min_sigma), float(max_sigma)
+        self.d2: list[float] = []  # per closure: horizontal DR residual under the (unscaled) model
+
+    def add(self, delta: np.ndarray, C_dr: np.ndarray) -> float:
+        """One accepted closure: its (6,) residual from the DR relative pose and the model's (6, 6) DR covariance
+        of the pair (both right perturbations in the source frame) -> its horizontal d2."""
+        h = list(HORIZONTAL)
+        d2 = mahalanobis2(np.asarray(delta, dtype=float)[h], np.asarray(C_dr, dtype=float)[np.ix_(h, h)])
+        if not math.isfinite(d2):
+            raise ValueError(f"DR residual or covariance is not finite: d2 = {d2}")
+        self.d2.append(d2)
+        return d2
+
+    @property
+    def variance_scale(self) -> float:
+        """The factor on the drift model's covariance (1 until min_closures closures are in)."""
+        if len(self.d2) < self.min_closures:
+            return 1.0
+        k2 = float(np.median(self.d2)) / chi2_threshold(len(HORIZONTAL), 0.5)
+        return float(np.clip(k2, self.min_sigma ** 2, self.max_sigma ** 2))
+
+    @property
+    def sigma_scale(self) -> float:
+        return math.sqrt(self.variance_scale)
+
+
 def mahalanobis2(delta: np.ndarray, cov: np.ndarray) -> float:
     """delta^T cov^-1 delta for a (6,) residual and a (6, 6) covariance (pseudo-inverse if singular)."""
     delta = np.asarray(delta, dtype=float)

@@ -105,6 +105,10 @@
       verification:
         dr_gate_level: 0.999
         dr_gate_distortion: true
+        dr_scale_learning: false
+        dr_scale_min_closures: 5
+        dr_scale_min_sigma: 0.5
+        dr_scale_max_sigma: 3.0
         ransac_hypotheses: 3
         try_dr_prior: true
         fit_tau_m: 1.0
