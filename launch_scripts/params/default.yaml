@@ -89,7 +89,7 @@
         max_rotation_from_prior_deg: 20.0
         backend: small_gicp
         max_correspondence_distance_m: 5.0
-        max_iterations: 50
+        max_iterations: 150
         voxel_m: 1.0
         num_neighbors: 20
         num_threads: 1
