@@ -3,6 +3,8 @@ periodic seabed with DR uncertainty larger than its wavelength is ambiguous (and
 flat seabed is degenerate, a pose DR cannot explain is dr_implausible."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -37,8 +39,10 @@ def pair(f, dr_error, seed=0, yaw_err_deg=0.5):
     return s, t, m, T_true
 
 
-def verify(s, t, m, sigma_dr, **vkw):
+def verify(s, t, m, sigma_dr, gicp_iterations=None, **vkw):
     cfg = DetectionConfig(verification=VerificationConfig(**vkw))
+    if gicp_iterations is not None:
+        cfg = replace(cfg, registration=replace(cfg.registration, max_iterations=gicp_iterations))
     C = np.diag([sigma_dr ** 2, sigma_dr ** 2, 1.0, 1e-4, 1e-4, np.radians(1.0) ** 2])
     return PairVerifier(cfg).verify(s, t, m, m.num_matches if m is not None else 0, C,
                                     build_surface(np.asarray(t.points, float)))
@@ -199,11 +203,13 @@ def test_on_a_noisy_flat_seabed_a_rival_that_fits_worse_beyond_chance_is_no_riva
     t = Submap(0, 10**9, T_t, 0, 0, Pt.astype(np.float32), 0.0)
     s = Submap(1, 2 * 10**9, E @ T_s, 0, 0, Ps.astype(np.float32), 3000.0)
     T_true = geo.inv(T_t) @ T_s
-    ratio_only = verify(s, t, None, 8.0, ambiguity_min_z=0.0)
+    # with 50 GICP iterations the rival stays at its landscape minimum (with the default 150 it slides off it)
+    ratio_only = verify(s, t, None, 8.0, gicp_iterations=50, ambiguity_min_z=0.0)
     assert ratio_only.status == "ambiguous" and ratio_only.rival is not None
     assert ratio_only.rival.fit.cost < 1.5 * ratio_only.best.fit.cost
     assert np.linalg.norm(ratio_only.rival.reg.T_target_source[:2, 3] - T_true[:2, 3]) > 10.0
-    v = verify(s, t, None, 8.0)
+    assert verify(s, t, None, 8.0, ambiguity_min_z=0.0).status == "closure"  # 150: no rival within the ratio
+    v = verify(s, t, None, 8.0, gicp_iterations=50)
     assert v.status == "closure", v.status
     err_m, err_deg = geo.pose_error(v.closure.T_target_source, T_true)
     assert err_m < 2.0 and err_deg < 1.0  # the project's "correct": 2 m / 2 deg
