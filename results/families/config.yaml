@@ -86,7 +86,7 @@ pipeline:
       max_rotation_from_prior_deg: 20.0
       backend: small_gicp
       max_correspondence_distance_m: 5.0
-      max_iterations: 50
+      max_iterations: 150
       voxel_m: 1.0
       num_neighbors: 20
       num_threads: 1
@@ -102,6 +102,10 @@ pipeline:
     verification:
       dr_gate_level: 0.999
       dr_gate_distortion: true
+      dr_scale_learning: false
+      dr_scale_min_closures: 5
+      dr_scale_min_sigma: 0.5
+      dr_scale_max_sigma: 3.0
       ransac_hypotheses: 3
       try_dr_prior: true
       fit_tau_m: 1.0
