@@ -88,8 +88,8 @@ class RegistrationConfig:
     max_iterations: int = param(150, min=1, help="GICP max iterations. On flat and trench seabed GICP creeps "
                                 "for long before it converges (gicp_not_converged at 50). Measured (SIMULATION, "
                                 "seed 0, 50 -> 150): flat recall kept 0.44 -> 0.56 (14 -> 18 kept, all within "
-                                "2 m), trench 0.41 -> 0.47, sand waves 0.68 unchanged, no gross; their pipeline "
-                                "time 1.3-1.5x")
+                                "2 m), trench 0.41 -> 0.47, sand waves 0.68 unchanged, no gross; the hard "
+                                "families' pipeline time 1.3-1.9x (results/families)")
     voxel_m: float = param(1.0, min=0.0, help="voxel downsampling before GICP (0 = none)")
     num_neighbors: int = param(20, min=5, help="neighbours for the per-point covariance")
     num_threads: int = param(1, min=1, help="GICP threads (small_gicp)")
