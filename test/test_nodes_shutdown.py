@@ -174,7 +174,8 @@ def test_backend_intake_never_waits_for_the_graph():
 
 
 def test_backend_core_viz_outputs_follow_the_graph():
-    from bathy_lc_ros import geometry as geo, viz
+    from bathy_lc_ros import geometry as geo
+    from bathy_lc_ros.products import viewer as viz
     from bathy_lc_ros.config.pipeline import PipelineConfig
     from bathy_lc_ros.nodes.backend_core import BackendCore
     from bathy_lc_ros.nodes.diagnostics import Counters
