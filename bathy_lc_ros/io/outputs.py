@@ -157,7 +157,37 @@ def _read_text(p: Path) -> str:
         return ""
 
 
-class StagedOutput:
+class _Staged:
+    """What both staged outputs share: ``stage`` (the hidden staging folder), ``_lock``, ``done``; the subclass
+    writes ``commit``, which ends with :meth:`_finish`."""
+
+    stage: Path
+    _lock: _Lock
+    done: bool
+
+    def commit(self) -> Path:
+        raise NotImplementedError
+
+    def _finish(self) -> None:
+        shutil.rmtree(self.stage, ignore_errors=True)
+        self.done = True
+        self._lock.release()
+
+    def abort(self) -> None:
+        if not self.done:
+            self._finish()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.abort()
+
+
+class StagedOutput(_Staged):
     """A folder output written into a temporary sibling and renamed into place by :meth:`commit`.
 
     ``kind``: what the folder is ('bag', 'report', ...), recorded in the marker. ``work_path`` has the final
@@ -262,28 +292,10 @@ class StagedOutput:
             kept = self.work_path if self.work_path.exists() else self.path
             raise OutputError(f"{self.flag} {self.path}: could not move the finished output into place "
                               f"({exc.strerror or exc}); it is in {kept}") from None
-        shutil.rmtree(self.stage, ignore_errors=True)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
-        self.done = True
-        self._lock.release()
+        self._finish()
         return self.path
-
-    def abort(self) -> None:
-        if self.done:
-            return
-        shutil.rmtree(self.stage, ignore_errors=True)
-        self.done = True
-        self._lock.release()
-
-    def __enter__(self) -> "StagedOutput":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.commit()
-        else:
-            self.abort()
 
 
 def check_writable_dir(path: str | Path, flag: str) -> Path:
@@ -351,7 +363,7 @@ def check_replaceable_file(path: Path, kind: str, companions: Sequence[Path] = (
             raise OutputError(f"{f} {why} {path.name if f != path else 'it'}; refusing to replace it")
 
 
-class StagedFile:
+class StagedFile(_Staged):
     """A single-file output (+ companion files beside it, e.g. a PNG next to a GeoTIFF) with the rules of
     :class:`StagedOutput`: checked and locked before any work, written under a hidden staging folder beside it
     (``work_path``, :meth:`companion_work_path`), renamed into place by :meth:`commit`, removed by :meth:`abort`.
@@ -456,26 +468,8 @@ class StagedFile:
         except OSError as exc:
             raise OutputError(f"{self.flag} {self.path}: could not move the finished output into place "
                               f"({exc.strerror or exc}); it is in {self.stage}") from None
-        shutil.rmtree(self.stage, ignore_errors=True)
-        self.done = True
-        self._lock.release()
+        self._finish()
         return self.path
-
-    def abort(self) -> None:
-        if self.done:
-            return
-        shutil.rmtree(self.stage, ignore_errors=True)
-        self.done = True
-        self._lock.release()
-
-    def __enter__(self) -> "StagedFile":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.commit()
-        else:
-            self.abort()
 
 __all__ = ["MARKER", "OutputError", "StagedFile", "StagedOutput", "check_disjoint", "check_not_input", "check_replaceable",
            "check_replaceable_file", "check_writable_dir", "file_marker_path", "read_file_marker", "read_marker"]
