@@ -57,10 +57,7 @@ def trajectory_figure(res, path: Path, gt=None) -> Path:
     ax.set_ylabel("y north [m]")
     ax.set_title(f"{len(res.submaps)} submaps, {len(res.closures)} loop closures")
     ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
 
 
 def closure_figures(res, cfg, out_dir: Path, max_closures: int = 3) -> list[Path]:
@@ -101,8 +98,12 @@ def _registration_figure(lc, src, tgt, cfg, path: Path) -> Path:
         for a in axes[:, k]:
             a.set_aspect("equal")
     fig.suptitle(f"closure source {lc.source_id} → target {lc.target_id} ({lc.num_matches} matches)")
+    return _save(fig, path, dpi=100)
+
+
+def _save(fig, path: Path, dpi: int = 100) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
 
@@ -123,7 +124,4 @@ def _matches_figure(lc, src, tgt, cfg, path: Path) -> Path:
         ax.plot([kt[j, 0], ks[i, 0] + shift[0]], [kt[j, 1], ks[i, 1] + shift[1]], "r-", lw=0.8)
     ax.set_aspect("equal")
     ax.set_title(f"matches: target {tgt.id} (left) ↔ source {src.id} (right), {m.num_matches} matches")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=100)
