@@ -1,10 +1,12 @@
 """SVD, RANSAC and GICP registration (both backends) on synthetic matches and seabed-like clouds."""
 import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 import pytest
 
 from bathy_lc_ros.config.detection import RegistrationConfig
+from bathy_lc_ros.detection import registration
 from bathy_lc_ros.detection.registration import (coarse_align, gicp_align, hessian_covariance, ransac_align,
                                                  svd_align)
 from bathy_lc_ros.geometry import inv, is_rigid, make_T, pose_error, rot_z, rpy_to_R, so3_exp, transform_points
@@ -146,6 +148,49 @@ def test_gicp_recovers_5m_3deg_offset(pair, backend):
     floor = np.array([cfg.cov_floor_trans_m] * 3 + [np.radians(cfg.cov_floor_rot_deg)] * 3) ** 2
     assert np.all(np.linalg.eigvalsh(C - np.diag(floor)) > -1e-12)  # C >= floor (Loewner order)
     assert np.allclose(reg.information @ C, np.eye(6), atol=1e-6)
+
+
+def test_gicp_in_chunks_lands_where_one_call_does(pair):
+    """The chunked run (stall detection) against its reference twin, one small_gicp call, from 8 m / 4 deg off."""
+    Ps, Pt, T_true = pair
+    T_init = T_true @ make_T(rot_z(np.radians(-4.0)), [-6.0, 5.0, 0.3])
+    one = gicp_align(Ps, Pt, T_init, RegistrationConfig(stall_chunk_iterations=0, max_iterations=150))
+    chunked = gicp_align(Ps, Pt, T_init, RegistrationConfig(stall_chunk_iterations=5))
+    for reg in (one, chunked):
+        dt, dr = pose_error(reg.T_target_source, T_true)
+        assert reg.converged and dt < 0.3 and dr < 0.3, (dt, dr)
+    dt, dr = pose_error(chunked.T_target_source, one.T_target_source)
+    assert dt < 0.05 and dr < 0.05, (dt, dr)
+    assert 0 < chunked.iterations <= RegistrationConfig().max_iterations
+
+
+class _Step(NamedTuple):  # what _sg_align returns, as far as the chunked run reads it
+    T_target_source: np.ndarray
+    converged: bool
+    iterations: int
+
+
+@pytest.mark.parametrize("move_m, converged, iterations", [
+    (0.0, True, 20),    # Levenberg-Marquardt stuck: the second chunk does not move -> settled
+    (0.004, True, 20),  # a mm-level oscillation -> settled
+    (0.5, False, 150),  # still creeping: all 150 iterations, not converged
+])
+def test_chunked_gicp_stops_once_settled(monkeypatch, move_m, converged, iterations):
+    calls = []
+
+    def fake(tgt, tree, src, T, cfg, n):
+        calls.append(n)
+        step = 1.0 if len(calls) == 1 else move_m  # the first chunk moves the pose into its basin
+        return _Step(make_T(t=[step, 0.0, 0.0]) @ T, False, n)
+
+    monkeypatch.setattr(registration, "_sg_align", fake)
+    cfg = RegistrationConfig(stall_chunk_iterations=10, max_iterations=150)
+    T, ok, n = registration._sg_align_chunked(None, None, None, np.eye(4), cfg)
+    assert (ok, n) == (converged, iterations) and sum(calls) == iterations and max(calls) == 10
+    calls.clear()  # chunks off: one call of max_iterations, whatever it does
+    cfg = dataclasses.replace(cfg, stall_chunk_iterations=0)
+    T, ok, n = registration._sg_align_chunked(None, None, None, np.eye(4), cfg)
+    assert calls == [150] and not ok
 
 
 def test_gicp_validates_input(pair):

@@ -90,6 +90,14 @@ class RegistrationConfig:
                                 "seed 0, 50 -> 150): flat recall kept 0.44 -> 0.56 (14 -> 18 kept, all within "
                                 "2 m), trench 0.41 -> 0.47, sand waves 0.68 unchanged, no gross; the hard "
                                 "families' pipeline time 1.3-1.9x (results/families)")
+    stall_chunk_iterations: int = param(10, min=0, help="small_gicp: GICP runs in chunks of this many iterations "
+                                        "and stops once a chunk moves less than the stall tolerances: it has settled "
+                                        "(Levenberg-Marquardt rejecting every step, or oscillating at the mm level), "
+                                        "which small_gicp's per-step test never calls converged; such a pose counts "
+                                        "as converged. Measured (SIMULATION, demo seed 1): 21 of 89 hypotheses ran "
+                                        "all 2 x 150 iterations this way, 23 of 26 s of GICP; 0 = one call")
+    stall_translation_m: float = param(0.01, min=0.0, help="stall: a chunk's translation below this")
+    stall_rotation_deg: float = param(0.01, min=0.0, help="stall: a chunk's rotation below this")
     voxel_m: float = param(1.0, min=0.0, help="voxel downsampling before GICP (0 = none)")
     num_neighbors: int = param(20, min=5, help="neighbours for the per-point covariance")
     num_threads: int = param(1, min=1, help="GICP threads (small_gicp)")

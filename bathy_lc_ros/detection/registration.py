@@ -215,6 +215,28 @@ def _sg_align(tgt, tree, src, T_init: np.ndarray, cfg: RegistrationConfig, max_i
                             translation_epsilon=cfg.translation_epsilon_m)
 
 
+def _sg_align_chunked(tgt, tree, src, T_init: np.ndarray, cfg: RegistrationConfig) -> tuple[np.ndarray, bool, int]:
+    """small_gicp GICP up to ``cfg.max_iterations`` in chunks of ``cfg.stall_chunk_iterations`` → (T, converged,
+    iterations). It stops when small_gicp converges, or when a chunk moves less than the stall tolerances: a settled
+    pose (Levenberg-Marquardt stuck rejecting every step, or a mm-level oscillation), which counts as converged."""
+    chunk = cfg.stall_chunk_iterations or cfg.max_iterations
+    T, done, iterations = np.asarray(T_init, dtype=float), 0, 0
+    while done < cfg.max_iterations:
+        n = min(chunk, cfg.max_iterations - done)
+        r = _sg_align(tgt, tree, src, T, cfg, n)
+        T_new = np.asarray(r.T_target_source)
+        done += n
+        iterations += min(int(r.iterations) + 1, n)
+        if r.converged:
+            return T_new, True, iterations
+        stalled = (n < cfg.max_iterations and np.linalg.norm(T_new[:3, 3] - T[:3, 3]) < cfg.stall_translation_m
+                   and rotation_angle_deg(T, T_new) < cfg.stall_rotation_deg)
+        T = T_new
+        if stalled:
+            return T, True, iterations
+    return T, False, iterations
+
+
 def _o3d_align(Ps: np.ndarray, Pt: np.ndarray, T_init: np.ndarray, cfg: RegistrationConfig):
     """open3d GICP → (T_target_source, converged): converged if one more open3d iteration moves < epsilons."""
     import open3d as o3d
@@ -276,16 +298,15 @@ class GicpPair:
 
     def align(self, T_init) -> Registration:
         """GICP from T_init. Backend ``cfg.backend``: 'small_gicp' or 'open3d'. Whatever the backend, the Hessian
-        (hence the covariance) and the convergence flag come from a small_gicp GICP linearisation at the final
-        pose (open3d reports neither; for open3d, converged means one more open3d iteration moves less than the
-        epsilons). Fitness and RMSE are computed here the same way for both backends."""
+        (hence the covariance) comes from a small_gicp GICP linearisation at the final pose. Converged: small_gicp's
+        step test, or a settled pose (:func:`_sg_align_chunked`); for open3d, one more open3d iteration moves less
+        than the epsilons. Fitness and RMSE are computed here the same way for both backends."""
         cfg = self.cfg
         T_init = np.asarray(T_init, dtype=float)
         if T_init.shape != (4, 4) or not np.all(np.isfinite(T_init)):
             raise ValueError(f"T_init must be a finite (4, 4) matrix, got shape {T_init.shape}")
         if cfg.backend == "small_gicp":
-            r = _sg_align(self.tgt, self.tree, self.src, T_init, cfg, cfg.max_iterations)
-            T, converged, iterations = np.asarray(r.T_target_source), bool(r.converged), int(r.iterations) + 1
+            T, converged, iterations = _sg_align_chunked(self.tgt, self.tree, self.src, T_init, cfg)
         elif cfg.backend == "open3d":
             T, converged = _o3d_align(self.Ps, self.Pt, T_init, cfg)
             iterations = -1  # open3d does not report it
