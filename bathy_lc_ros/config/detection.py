@@ -89,7 +89,7 @@ class RegistrationConfig:
                                 "for long before it converges (gicp_not_converged at 50). Measured (SIMULATION, "
                                 "seed 0, 50 -> 150): flat recall kept 0.44 -> 0.56 (14 -> 18 kept, all within "
                                 "2 m), trench 0.41 -> 0.47, sand waves 0.68 unchanged, no gross; the hard "
-                                "families' pipeline time 1.3-1.9x (results/families)")
+                                "families' pipeline time 1.3-1.9x, taken back by stall_chunk_iterations")
     stall_chunk_iterations: int = param(10, min=0, help="small_gicp: GICP runs in chunks of this many iterations "
                                         "and stops once a chunk moves less than the stall tolerances: it has settled "
                                         "(Levenberg-Marquardt rejecting every step, or oscillating at the mm level), "

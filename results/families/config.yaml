@@ -87,6 +87,9 @@ pipeline:
       backend: small_gicp
       max_correspondence_distance_m: 5.0
       max_iterations: 150
+      stall_chunk_iterations: 10
+      stall_translation_m: 0.01
+      stall_rotation_deg: 0.01
       voxel_m: 1.0
       num_neighbors: 20
       num_threads: 1
