@@ -220,19 +220,16 @@ def _sg_align_chunked(tgt, tree, src, T_init: np.ndarray, cfg: RegistrationConfi
     iterations). It stops when small_gicp converges, or when a chunk moves less than the stall tolerances: a settled
     pose (Levenberg-Marquardt stuck rejecting every step, or a mm-level oscillation), which counts as converged."""
     chunk = cfg.stall_chunk_iterations or cfg.max_iterations
+    check_stall = chunk < cfg.max_iterations  # one call (chunks off): small_gicp's own test alone
     T, done, iterations = np.asarray(T_init, dtype=float), 0, 0
     while done < cfg.max_iterations:
         n = min(chunk, cfg.max_iterations - done)
         r = _sg_align(tgt, tree, src, T, cfg, n)
-        T_new = np.asarray(r.T_target_source)
+        T_prev, T = T, np.asarray(r.T_target_source)
         done += n
         iterations += min(int(r.iterations) + 1, n)
-        if r.converged:
-            return T_new, True, iterations
-        stalled = (n < cfg.max_iterations and np.linalg.norm(T_new[:3, 3] - T[:3, 3]) < cfg.stall_translation_m
-                   and rotation_angle_deg(T, T_new) < cfg.stall_rotation_deg)
-        T = T_new
-        if stalled:
+        if r.converged or (check_stall and np.linalg.norm(T[:3, 3] - T_prev[:3, 3]) < cfg.stall_translation_m
+                           and rotation_angle_deg(T_prev, T) < cfg.stall_rotation_deg):
             return T, True, iterations
     return T, False, iterations
 

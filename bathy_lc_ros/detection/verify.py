@@ -120,7 +120,9 @@ class PairVerifier:
         if self._pair is None or self._pair.Ps is not Ps:
             self._pair = GicpPair(Ps, Pt, self.cfg.registration)  # prepared once per candidate pair
         reg = self._pair.align(T_init)
-        if not reg.converged:  # slow, or creeping along a weak direction: it settles, or it keeps moving
+        # not converged = still moving after max_iterations (a stuck or mm-oscillating GICP already stopped as settled,
+        # registration._sg_align_chunked): slow, or creeping along a weak direction; it settles, or it keeps moving
+        if not reg.converged:
             more = self._pair.align(reg.T_target_source)
             settled = _close(more.T_target_source, reg.T_target_source, 0.3, 0.3)
             reg = more._replace(converged=bool(more.converged or settled))
