@@ -193,6 +193,30 @@ def test_chunked_gicp_stops_once_settled(monkeypatch, move_m, converged, iterati
     assert calls == [150] and not ok
 
 
+def test_a_wide_correspondence_radius_pulls_an_edge_overlap_along_sand_wave_crests():
+    """Two 100 m discs 170 m apart over sand waves whose crests run along the separation: a 5 m radius pairs the
+    source's points beyond the target's edge too, and GICP from the true pose slides metres along the crests
+    towards more overlap; at 2 m it stays. The per-call radius against its reference twin, a pair built with it."""
+    from bathy_lc_ros.detection.registration import GicpPair
+    from test_verification_registration import cloud
+    waves = lambda x, y: (1.5 * np.sin(2 * np.pi * (x + 4.0 * np.sin(2 * np.pi * y / 90.0)) / 25.0)  # noqa: E731
+                          + 0.15 * np.sin(x / 2.1 + y / 3.3))
+    rng = np.random.default_rng(0)
+    T_t, T_s = make_T(t=[0.0, 0.0, -30.0]), make_T(rot_z(0.4), [0.0, 170.0, -30.0])
+    Pt, Ps = cloud(waves, rng, T_t), cloud(waves, rng, T_s)
+    T_true = inv(T_t) @ T_s
+    cfg = RegistrationConfig()
+    assert cfg.max_correspondence_distance_m == 5.0
+    p = GicpPair(Ps, Pt, cfg)
+    wide, fine = p.align(T_true), p.align(T_true, 2.0)
+    assert pose_error(wide.T_target_source, T_true)[0] > 3.0
+    assert pose_error(fine.T_target_source, T_true)[0] < 1.0
+    twin = GicpPair(Ps, Pt, dataclasses.replace(cfg, max_correspondence_distance_m=2.0)).align(T_true)
+    assert np.allclose(twin.T_target_source, fine.T_target_source) and twin.num_inliers == fine.num_inliers
+    with pytest.raises(ValueError, match="max_correspondence_distance_m"):
+        p.align(T_true, 0.0)
+
+
 def test_gicp_validates_input(pair):
     Ps, Pt, T_true = pair
     with pytest.raises(ValueError):

@@ -215,3 +215,39 @@ def test_on_a_noisy_flat_seabed_a_rival_that_fits_worse_beyond_chance_is_no_riva
     assert err_m < 2.0 and err_deg < 1.0  # the project's "correct": 2 m / 2 deg
     delta = geo.se3_delta(v.closure.T_target_source, T_true)
     assert delta @ np.linalg.solve(v.closure.covariance, delta) < 12.6  # chi2(6) 95 %: a covariance that says so
+
+
+def test_where_gicp_goes_with_only_close_correspondences_is_a_rival(monkeypatch):
+    """Pure logic of _rival's fine stage (fine_correspondence_distance_m): GICP again from the best pose with the
+    short radius (scripted here to land 6 m away, fitting better) is a rival; one that stays within its basin is
+    not; 0 turns the stage off. Landscape minima off, so nothing else is searched."""
+    from bathy_lc_ros.detection.verify import Hypothesis
+    s, t, _, T_true = pair(ROUGH, (2.0, -1.0))
+    Ps, Pt = np.asarray(s.points, float), np.asarray(t.points, float)
+    Pfit, surface = Ps[::2], build_surface(Pt)
+    T_prior = geo.inv(t.T_odom_submap) @ s.T_odom_submap
+    C = np.diag([100.0, 100.0, 1.0, 1e-4, 1e-4, np.radians(1.0) ** 2])
+
+    def run(fine_m, offset_m):
+        pv = PairVerifier(DetectionConfig(verification=VerificationConfig(
+            landscape_alternatives=0, fine_correspondence_distance_m=fine_m)))
+        pv._min_overlap, pv._distorted = 400, False
+        best = pv._refine("dr", T_true, Ps, Pt, Pfit, surface, T_prior, C)
+        info = pv.information(surface, Pfit, best.reg.T_target_source)
+        real, radii = pv._refine, []
+
+        def scripted(origin, T0, *a):
+            radii.append(a[-1])
+            h = real(origin, T0, *a)  # GICP lands back at the best pose; moved by offset_m, fitting better
+            reg = h.reg._replace(T_target_source=geo.make_T(t=[0.0, offset_m, 0.0]) @ h.reg.T_target_source)
+            return h._replace(reg=reg, fit=h.fit._replace(cost=0.5 * best.fit.cost))
+        monkeypatch.setattr(pv, "_refine", scripted)
+        hyps = [best]
+        rival, _ = pv._rival(best, hyps, info, T_prior, C, Ps, Pt, Pfit, surface)
+        return rival, radii, hyps
+
+    rival, radii, hyps = run(2.0, 6.0)
+    assert radii == [2.0] and isinstance(rival, Hypothesis) and rival.origin == "fine" and hyps[-1] is rival
+    assert run(2.0, 0.0)[0] is None  # it stayed: no distinct alternative
+    rival, radii, _ = run(0.0, 6.0)
+    assert rival is None and radii == []

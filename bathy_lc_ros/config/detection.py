@@ -177,6 +177,12 @@ class VerificationConfig:
     landscape_max_shift_m: float = param(100.0, min=0.0, help="largest shift searched (also bounded by 3 sigma of "
                                          "the DR uncertainty)")
     landscape_alternatives: int = param(4, min=0, max=10, help="landscape minima refined by GICP")
+    fine_correspondence_distance_m: float = param(2.0, min=0.0, help="ambiguity test: GICP again from the best pose "
+                                                  "with only this close correspondences; where it goes distinct, "
+                                                  "it is a rival (a pose the wide radius's pull onto the target's "
+                                                  "edges had carried along a weak direction). Measured (SIMULATION, "
+                                                  "sand waves seed 2): a closure 8.6 m / 3.2 deg off went back to "
+                                                  "1.2 m / 0.2 deg of the truth at 2 m. 0 = off")
     correlation_hypotheses: int = param(2, min=0, max=10, help="when no learned or DR hypothesis verified: GICP "
                                         "from this many more, the best peaks of a terrain-correlation search over "
                                         "the DR uncertainty (shifts within the landscape reach, turns within 3 "

@@ -6,6 +6,8 @@ T_true = T_est @ exp(delta).
 """
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from itertools import combinations
 from typing import NamedTuple
@@ -293,12 +295,17 @@ class GicpPair:
         self.tgt, self.tree = _sg_prepare(self.Pt, cfg)
         self._src_pts, self._tgt_kd = self.src.points()[:, :3], cKDTree(self.tgt.points()[:, :3])
 
-    def align(self, T_init) -> Registration:
+    def align(self, T_init, max_correspondence_distance_m: float | None = None) -> Registration:
         """GICP from T_init. Backend ``cfg.backend``: 'small_gicp' or 'open3d'. Whatever the backend, the Hessian
         (hence the covariance) comes from a small_gicp GICP linearisation at the final pose. Converged: small_gicp's
         step test, or a settled pose (:func:`_sg_align_chunked`); for open3d, one more open3d iteration moves less
-        than the epsilons. Fitness and RMSE are computed here the same way for both backends."""
+        than the epsilons. Fitness and RMSE are computed here the same way for both backends.
+        ``max_correspondence_distance_m``: instead of the configured one (the prepared clouds do not depend on it)."""
         cfg = self.cfg
+        if max_correspondence_distance_m is not None:
+            if not max_correspondence_distance_m > 0:
+                raise ValueError(f"max_correspondence_distance_m must be > 0, got {max_correspondence_distance_m}")
+            cfg = dataclasses.replace(cfg, max_correspondence_distance_m=float(max_correspondence_distance_m))
         T_init = np.asarray(T_init, dtype=float)
         if T_init.shape != (4, 4) or not np.all(np.isfinite(T_init)):
             raise ValueError(f"T_init must be a finite (4, 4) matrix, got shape {T_init.shape}")

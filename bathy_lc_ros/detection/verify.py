@@ -43,7 +43,7 @@ RETRY_WITH_CORRELATION = frozenset({"ransac_failed", "implausible_coarse", "gicp
 
 
 class Hypothesis(NamedTuple):
-    origin: str  # 'ransac<k>', 'dr', 'correlation<k>', 'landscape<k>'
+    origin: str  # 'ransac<k>', 'dr', 'correlation<k>', 'landscape<k>', 'fine'
     T_init: np.ndarray
     reg: Registration
     fit: FitScore
@@ -115,15 +115,16 @@ class PairVerifier:
         return inits, status
 
     def _refine(self, origin: str, T_init: np.ndarray, Ps: np.ndarray, Pt: np.ndarray, Pfit: np.ndarray,
-                surface: Surface, T_prior: np.ndarray, C_dr: np.ndarray) -> Hypothesis:
+                surface: Surface, T_prior: np.ndarray, C_dr: np.ndarray, max_corr_m: float | None = None) -> Hypothesis:
+        """GICP from ``T_init`` (``max_corr_m``: its correspondence distance instead of the configured one)."""
         t0 = time.perf_counter()
         if self._pair is None or self._pair.Ps is not Ps:
             self._pair = GicpPair(Ps, Pt, self.cfg.registration)  # prepared once per candidate pair
-        reg = self._pair.align(T_init)
+        reg = self._pair.align(T_init, max_corr_m)
         # not converged = still moving after max_iterations (a stuck or mm-oscillating GICP already stopped as settled,
         # registration._sg_align_chunked): slow, or creeping along a weak direction; it settles, or it keeps moving
         if not reg.converged:
-            more = self._pair.align(reg.T_target_source)
+            more = self._pair.align(reg.T_target_source, max_corr_m)
             settled = _close(more.T_target_source, reg.T_target_source, 0.3, 0.3)
             reg = more._replace(converged=bool(more.converged or settled))
         self._t("gicp", t0)
@@ -389,6 +390,16 @@ class PairVerifier:
                                 and self._distinct(best, h.reg.T_target_source, info)):
                             pool.append(h)
                         hyps.append(h)
+        fine = v.fine_correspondence_distance_m
+        if refine and 0 < fine < self.cfg.registration.max_correspondence_distance_m:
+            # GICP's wide correspondence radius pulls the source onto the target's edges (more overlap), and on
+            # weakly constraining seabed (along sand-wave crests) that pull can carry it metres off; a pose that
+            # does not hold once only close points pair up has a rival where it goes
+            h = self._refine("fine", best.reg.T_target_source, Ps, Pt, Pfit, surface, T_prior, C_dr, fine)
+            if (h.reg.num_inliers >= 6 and self._plausible(h) and h.fit.overlap >= min_overlap
+                    and self._distinct(best, h.reg.T_target_source, info)):
+                pool.append(h)
+            hyps.append(h)
         rivals = [h for h in pool if h.fit.cost <= limit and not self._worse_beyond_chance(best, h, Pfit, surface)]
         return (min(rivals, key=lambda h: h.fit.cost) if rivals else None), land_ratio
 
