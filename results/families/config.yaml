@@ -121,6 +121,7 @@ pipeline:
       landscape_cell_m: 2.0
       landscape_max_shift_m: 100.0
       landscape_alternatives: 4
+      fine_correspondence_distance_m: 2.0
       correlation_hypotheses: 2
       correlation_min_contrast: 3.0
       correlation_min_fit_overlap: 0.2
