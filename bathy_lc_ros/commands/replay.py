@@ -18,7 +18,8 @@ def add_arguments(p) -> None:
                    "for nodes with use_sim_time:=true")
     p.add_argument("--clock-hz", type=float, default=40.0, help="/clock frequency (default 40)")
     p.add_argument("--wait-for", nargs="*", metavar="TOPIC[=N]", help="before starting, wait until each of these "
-                   "topics has a subscriber (or N of them); default: /mbes/pings and /dr/odom when replayed; "
+                   "topics has a subscriber (or N of them; with --dr-tf, /tf too); default: /mbes/pings and "
+                   "/dr/odom when replayed; "
                    "no value: do not wait")
     p.add_argument("--wait-timeout", type=float, default=30.0, help="seconds to wait for subscribers, then start "
                    "anyway (0 = do not wait; default 30)")

@@ -131,11 +131,14 @@ class BagReplayer:
         """Block until each ``wait_for`` topic (``TOPIC`` or ``TOPIC=N``: at least N) has its matched subscribers
         → the topics that still lack them after ``wait_timeout_s``."""
         specs = self.opts.wait_for if self.opts.wait_for is not None else self.default_wait_topics()
+        pubs = dict(self.pubs)
+        if self.tf_pub is not None:
+            pubs["/tf"] = self.tf_pub  # --dr-tf's broadcast: a viewer can be waited for too
         want: dict[str, int] = {}
         for spec in specs:
             topic, _, n = spec.partition("=")
-            if topic not in self.pubs:
-                raise BagError(f"--wait-for {topic}: not a replayed topic (replayed: {', '.join(sorted(self.pubs))})")
+            if topic not in pubs:
+                raise BagError(f"--wait-for {topic}: not a replayed topic (replayed: {', '.join(sorted(pubs))})")
             try:
                 want[topic] = int(n) if n else 1
             except ValueError:
@@ -146,7 +149,7 @@ class BagReplayer:
         deadline = time.monotonic() + self.opts.wait_timeout_s
         todo = list(topics)
         while todo and time.monotonic() < deadline:
-            todo = [t for t in todo if self.pubs[t].get_subscription_count() < want[t]]
+            todo = [t for t in todo if pubs[t].get_subscription_count() < want[t]]
             if todo:
                 time.sleep(0.05)
         if todo:
@@ -231,7 +234,8 @@ class BagReplayer:
 
         ok = True
         deadline = time.monotonic() + self.opts.ack_timeout_s
-        for topic, pub in self.pubs.items():
+        tf = [("/tf", self.tf_pub)] if self.tf_pub is not None else []
+        for topic, pub in [*self.pubs.items(), *tf]:
             left = max(deadline - time.monotonic(), 0.0)
             if pub.get_subscription_count() and not pub.wait_for_all_acked(Duration(seconds=left)):
                 self.log(f"replay: not every subscriber of {topic} acknowledged every message")
