@@ -7,7 +7,6 @@ T_true = T_est @ exp(delta).
 from __future__ import annotations
 
 import dataclasses
-
 import math
 from itertools import combinations
 from typing import NamedTuple

@@ -362,8 +362,12 @@ class PairVerifier:
         limit = best.fit.cost * v.ambiguity_cost_ratio
         min_overlap = 0.5 * min(self._min_overlap, best.fit.overlap)  # a shifted pose overlaps less
         land_ratio = float("nan")
-        pool = [h for h in hyps if h is not best and h.reg.num_inliers >= 6 and self._plausible(h)
-                and h.fit.overlap >= min_overlap and self._distinct(best, h.reg.T_target_source, info)]
+
+        def candidate(h: Hypothesis) -> bool:  # a converged-enough, DR-plausible pose distinct from the best
+            return (h.reg.num_inliers >= 6 and self._plausible(h) and h.fit.overlap >= min_overlap
+                    and self._distinct(best, h.reg.T_target_source, info))
+
+        pool = [h for h in hyps if h is not best and candidate(h)]
         if v.landscape_alternatives > 0:
             T = best.reg.T_target_source
             reach = self._reach(C_dr)
@@ -386,8 +390,7 @@ class PairVerifier:
                         if any(_close(T0, h.reg.T_target_source, 2.0, 2.0) for h in pool):
                             continue
                         h = self._refine(f"landscape{k}", T0, Ps, Pt, Pfit, surface, T_prior, C_dr)
-                        if (h.reg.num_inliers >= 6 and self._plausible(h) and h.fit.overlap >= min_overlap
-                                and self._distinct(best, h.reg.T_target_source, info)):
+                        if candidate(h):
                             pool.append(h)
                         hyps.append(h)
         fine = v.fine_correspondence_distance_m
@@ -396,8 +399,7 @@ class PairVerifier:
             # weakly constraining seabed (along sand-wave crests) that pull can carry it metres off; a pose that
             # does not hold once only close points pair up has a rival where it goes
             h = self._refine("fine", best.reg.T_target_source, Ps, Pt, Pfit, surface, T_prior, C_dr, fine)
-            if (h.reg.num_inliers >= 6 and self._plausible(h) and h.fit.overlap >= min_overlap
-                    and self._distinct(best, h.reg.T_target_source, info)):
+            if candidate(h):
                 pool.append(h)
             hyps.append(h)
         rivals = [h for h in pool if h.fit.cost <= limit and not self._worse_beyond_chance(best, h, Pfit, surface)]

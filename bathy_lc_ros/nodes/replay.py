@@ -127,13 +127,15 @@ class BagReplayer:
         t = TopicsConfig()
         return [x for x in (t.pings, t.dr_odom) if x in self.pubs]
 
+    def _outputs(self) -> list[tuple[str, object]]:
+        """(topic, publisher) of everything this replay publishes: the bag's topics, and /tf with --dr-tf."""
+        return [*self.pubs.items(), *([("/tf", self.tf_pub)] if self.tf_pub is not None else [])]
+
     def wait_for_subscribers(self) -> list[str]:
         """Block until each ``wait_for`` topic (``TOPIC`` or ``TOPIC=N``: at least N) has its matched subscribers
         → the topics that still lack them after ``wait_timeout_s``."""
         specs = self.opts.wait_for if self.opts.wait_for is not None else self.default_wait_topics()
-        pubs = dict(self.pubs)
-        if self.tf_pub is not None:
-            pubs["/tf"] = self.tf_pub  # --dr-tf's broadcast: a viewer can be waited for too
+        pubs = dict(self._outputs())
         want: dict[str, int] = {}
         for spec in specs:
             topic, _, n = spec.partition("=")
@@ -234,8 +236,7 @@ class BagReplayer:
 
         ok = True
         deadline = time.monotonic() + self.opts.ack_timeout_s
-        tf = [("/tf", self.tf_pub)] if self.tf_pub is not None else []
-        for topic, pub in [*self.pubs.items(), *tf]:
+        for topic, pub in self._outputs():
             left = max(deadline - time.monotonic(), 0.0)
             if pub.get_subscription_count() and not pub.wait_for_all_acked(Duration(seconds=left)):
                 self.log(f"replay: not every subscriber of {topic} acknowledged every message")
