@@ -119,6 +119,31 @@ def test_bias_from_crossing_closures_corrects_the_whole_mission():
     assert PoseGraph(BackendConfig(dr_bias=False)).dr_bias() is None
 
 
+def test_bias_factors_get_isam2s_values_without_a_copy():
+    """pybind copies a C++ Values into each Python CustomFactor call unless a Python object already wraps it: the
+    graph holds iSAM2's linearisation point so every DR-bias factor sees that one object (a copy per call made
+    the paper mission's back-end O(submaps^2): 158 s -> 73 s)."""
+    pg = PoseGraph(BackendConfig())
+    for i in range(3):
+        pg.add_submap(i, (i + 1) * NS, geo.make_T(np.eye(3), [50.0 * i, 0.0, 0.0]))
+    seen = []
+
+    def error(this, values, H):
+        seen.append(values)
+        if H is not None:
+            H[0] = np.eye(4)
+        return values.atVector(bias_key(0))
+
+    g = gtsam.NonlinearFactorGraph()
+    g.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(4), [bias_key(0)], error))
+    pg._isam.update(g, gtsam.Values())
+    assert seen and all(v is pg._theta for v in seen)
+    pg._rebuild()  # a rebuilt iSAM2 is held too
+    seen.clear()
+    pg._isam.update(g, gtsam.Values())
+    assert seen and all(v is pg._theta for v in seen)
+
+
 def test_bias_relative_covariance_matches_the_graph_marginals():
     cfg = BackendConfig()
     pg = PoseGraph(cfg)

@@ -88,7 +88,12 @@ class PoseGraph(ClosureSelection):
         params.setRelinearizeThreshold(self.config.relinearize_threshold)
         params.relinearizeSkip = self.config.relinearize_skip
         params.setFactorization(self.config.factorization)
-        return gtsam.ISAM2(params)
+        isam = gtsam.ISAM2(params)
+        # pybind copies a C++ Values into every Python CustomFactor call (the DR-bias factors) unless a Python object
+        # already wraps it: holding iSAM2's linearisation point makes those calls O(1) instead of O(submaps)
+        # (measured on the paper mission's back-end: 158 s -> 73 s, identical poses; test_dr_bias).
+        self._theta = isam.getLinearizationPoint()
+        return isam
 
     def _dr_noise(self, distance_m: float) -> gtsam.noiseModel.Base:
         """The drift model's segment noise: variance grows linearly with distance (a random walk), so the
