@@ -159,13 +159,14 @@ def ransac_hypotheses(P_source, P_target, cfg: RegistrationConfig, rng: np.rando
         return []
     inl, score = scored
     out: list[RansacResult] = []
-    seen_masks: list[np.ndarray] = []
+    seen_masks: set[bytes] = set()  # inlier sets already refitted (exact, by their bytes)
     for h in np.argsort(-score, kind="stable"):
         if len(out) >= k or score[h] < cfg.ransac_min_inliers * 1e6 - len(Ps) * cfg.ransac_inlier_threshold_m:
             break
-        if any(np.array_equal(inl[h], m) for m in seen_masks):
+        key = inl[h].tobytes()
+        if key in seen_masks:
             continue
-        seen_masks.append(inl[h])
+        seen_masks.add(key)
         T, mask = _refit(Ps, Pt, inl[h].copy(), cfg.ransac_inlier_threshold_m)
         if T is None or mask.sum() < cfg.ransac_min_inliers or (out and mask.sum() < min_inlier_ratio * out[0]
                                                                  .inlier_mask.sum()):
