@@ -86,7 +86,10 @@ pipeline:
       max_rotation_from_prior_deg: 20.0
       backend: small_gicp
       max_correspondence_distance_m: 5.0
-      max_iterations: 50
+      max_iterations: 150
+      stall_chunk_iterations: 10
+      stall_translation_m: 0.01
+      stall_rotation_deg: 0.01
       voxel_m: 1.0
       num_neighbors: 20
       num_threads: 1
@@ -102,6 +105,10 @@ pipeline:
     verification:
       dr_gate_level: 0.999
       dr_gate_distortion: true
+      dr_scale_learning: false
+      dr_scale_min_closures: 5
+      dr_scale_min_sigma: 0.5
+      dr_scale_max_sigma: 3.0
       ransac_hypotheses: 3
       try_dr_prior: true
       fit_tau_m: 1.0
@@ -114,6 +121,7 @@ pipeline:
       landscape_cell_m: 2.0
       landscape_max_shift_m: 100.0
       landscape_alternatives: 4
+      fine_correspondence_distance_m: 2.0
       correlation_hypotheses: 2
       correlation_min_contrast: 3.0
       correlation_min_fit_overlap: 0.2
