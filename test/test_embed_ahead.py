@@ -140,3 +140,31 @@ def test_worker_process_matches_in_process_and_reports_bad_weights(tmp_path):
     with pytest.raises(ValueError, match="submap 9"):
         list(ahead.drain())
     ahead.close()
+
+
+def test_submit_does_not_wait_for_the_worker_to_finish_the_previous_submap(tmp_path):
+    """A submap is bigger than a pipe holds: the worker reads requests ahead, so the caller's submit returns while
+    the worker still embeds the previous ones (before, each submit blocked for one embedding: 5.9 s of 57 on tiny)."""
+    import torch
+
+    from bathy_lc_ros.config.learning import ModelConfig
+    from bathy_lc_ros.learning.model import BathyNet
+    from bathy_lc_ros.learning.weights import save_weights
+
+    torch.manual_seed(0)
+    path = save_weights(BathyNet(ModelConfig()), tmp_path / "w.safetensors")  # full size: ~0.1-0.3 s per submap
+    ahead = EmbedAhead(None, worker_kwargs=dict(weights_path=str(path), num_threads=1))
+    ahead.wait_ready()
+    subs = []
+    for i in range(4):
+        s = submap(i)
+        s.points = np.random.default_rng(i).uniform(-50, 50, (20000, 3)).astype(np.float32)  # 240 kB
+        subs.append(s)
+    t0 = time.perf_counter()
+    for s in subs:
+        ahead.submit(s)
+    t_submit = time.perf_counter() - t0
+    got = list(ahead.drain())
+    ahead.close()
+    assert [s.id for s in got] == [0, 1, 2, 3] and all(s.features is not None for s in got)
+    assert t_submit < 0.3 * ahead.time_s, (t_submit, ahead.time_s)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import queue
 import signal
 import subprocess
 import sys
@@ -43,6 +44,30 @@ def serve() -> int:
         os._exit(0)
 
 
+_EOF = object()
+
+
+def _read_ahead(inp) -> queue.SimpleQueue:
+    """Requests read by a thread as they arrive: the parent's write of a submap (~0.2 MB, more than a pipe holds)
+    then never waits for the embedding before it (measured on `tiny`: 5.9 s of 57 blocked in the parent's
+    pickle.dump). The parent bounds what is in flight (EmbedAhead.max_pending)."""
+    requests: queue.SimpleQueue = queue.SimpleQueue()
+
+    def pump() -> None:
+        while True:
+            try:
+                requests.put(pickle.load(inp))
+            except EOFError:
+                break
+            except Exception as exc:  # noqa: BLE001 - a garbled frame: answered as an error, then the end
+                requests.put(EmbedWorkerError(f"unreadable request: {exc}"))
+                break
+        requests.put(_EOF)
+
+    threading.Thread(target=pump, name="embed-worker-requests", daemon=True).start()
+    return requests
+
+
 def _serve(inp, reply) -> int:
     try:
         kwargs = pickle.load(inp)
@@ -54,11 +79,14 @@ def _serve(inp, reply) -> int:
         reply("error", exc)
         return 1
     reply("ok", None)
+    requests = _read_ahead(inp)
     while True:
-        try:
-            submap = pickle.load(inp)
-        except EOFError:
+        submap = requests.get()
+        if submap is _EOF:
             return 0
+        if isinstance(submap, EmbedWorkerError):
+            reply("error", submap)
+            continue
         try:
             t0 = time.perf_counter()
             features = embed(submap)
