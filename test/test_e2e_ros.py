@@ -2,12 +2,13 @@
 (separate processes, exactly what `ros2 run` starts, with --params-file), and an independent rclpy process
 standing in for a SLAM stack; its submaps and loop closures must equal those of `bathy-lc process` on the
 same bag, and /slam/path must hold at least one pose per submap. The mission is a repeat survey (seed 1, lines
-40 m aside) of `tiny` seed 0, whose `process` output is the prior map of both sides (`prior_map.bags`): the
-closures onto it (with their `target_map`) must be the same too.
+40 m aside) of `tiny` seed 0, both cut to tiny's first two lines and its revisit line (`short_tiny_args`), whose
+`process` output is the prior map of both sides (`prior_map.bags`): the closures onto it (with their
+`target_map`) must be the same too.
 
 The network is a seeded random-init one with a smaller input (2048 points), written by the test and given to
 both sides (`--weights` / `embedding.weights`): ~4x cheaper to embed than the shipped default weights, and
-it finds more closures on `tiny` (3 vs 1 measured), so the closure comparison is stronger;
+it finds more closures (68 on the short repeat: 44 onto the prior map), so the closure comparison is stronger;
 BATHY_LC_E2E_WEIGHTS=default runs it with the shipped weights instead (test_nodes_replay's `live` test loads
 those in a node). To fit the 2-core test budget both sides also run the same lighter configuration (random
 subsampling instead of farthest-point sampling, one torch thread): the comparison is of the ROS adapters
@@ -24,6 +25,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, ros_env
+from helpers.missions import short_tiny_args
 from helpers.ros_procs import Listener, Proc, node
 from bathy_lc_ros import geometry as geo
 from bathy_lc_ros.io import messages as M
@@ -31,7 +33,7 @@ from bathy_lc_ros.io.bags import BagReader
 
 SIMULATE = ROOT / "bathy_lc_ros" / "commands" / "simulate.py"
 DOMAIN = 64
-RATE = float(os.environ.get("BATHY_LC_E2E_RATE", "20"))  # replay speed (tiny: 0.59 h of mission)
+RATE = float(os.environ.get("BATHY_LC_E2E_RATE", "20"))  # replay speed
 LIGHT = """/**:
   ros__parameters:
     submaps:
@@ -60,7 +62,7 @@ def simulate(out, *args):
     if not SIMULATE.exists():
         pytest.skip("bathy_lc_ros/commands/simulate.py does not exist yet (the simulator is being finished): "
                     "no tiny mission bag to replay")
-    r = cli("simulate", "--preset", "tiny", "--output", out, "--no-progress", "--no-figure", *args)
+    r = cli("simulate", *short_tiny_args(Path(out).parent), "--output", out, "--no-progress", "--no-figure", *args)
     assert r.returncode == 0, r.stderr[-3000:]
     return out
 

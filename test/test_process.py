@@ -1,4 +1,5 @@
-"""`bathy-lc process` on the simulated `tiny` mission, checked against ground truth (only the test reads /gt/odom)."""
+"""`bathy-lc process` on a simulated `tiny` mission cut to two lines and its revisit line (helpers.missions), checked
+against ground truth (only the test reads /gt/odom)."""
 import json
 import os
 import subprocess
@@ -11,6 +12,7 @@ from bathy_lc_ros import geometry as geo
 from bathy_lc_ros.io import messages as M
 from bathy_lc_ros.io.bags import BagReader
 from bathy_lc_ros.sim.mission import interpolate_poses
+from helpers.missions import short_tiny_args
 
 WEIGHTS = os.environ.get("BATHY_LC_TEST_WEIGHTS")  # default: the shipped weights
 
@@ -23,7 +25,8 @@ def cli(*args, timeout=900):
 @pytest.fixture(scope="session")
 def tiny_bag(tmp_path_factory):
     out = tmp_path_factory.mktemp("tiny") / "mission"
-    r = cli("simulate", "--preset", "tiny", "--seed", "0", "--output", out, "--no-progress", "--no-figure")
+    r = cli("simulate", *short_tiny_args(out.parent), "--seed", "0", "--output", out, "--no-progress",
+            "--no-figure")
     assert r.returncode == 0, r.stderr
     return out
 
@@ -108,7 +111,7 @@ def test_cli_pins_blas_threads_unless_the_user_chose(monkeypatch):
 
 @pytest.mark.timeout(600)
 def test_repeat_survey_relocalises_onto_the_prior_map_150_m_off(tiny_bag, processed, tmp_path):
-    """A repeat survey of `tiny` seed 0 (seed 1, lines 40 m aside) whose DR starts 150 m from the truth, processed
+    """A repeat survey of (short) `tiny` seed 0 (seed 1, lines 40 m aside) whose DR starts 150 m from the truth, processed
     with seed 0's output bag as its prior map and `--prior-map-offset-m 200`: it must find the offset itself
     (GICP from 150 m off does not converge) and then close onto the prior map, every such closure within 2 m / 2 deg
     of the truth (both missions' /gt/odom), recall >= 0.3 of the submaps that overlap the prior map, and the
@@ -121,7 +124,7 @@ def test_repeat_survey_relocalises_onto_the_prior_map_150_m_off(tiny_bag, proces
     from bathy_lc_ros.pipeline import OfflinePipeline
 
     bag = tmp_path / "repeat"
-    r = cli("simulate", "--preset", "tiny", "--seed", "1", "--repeat-of", "0", "--line-offset", "40",
+    r = cli("simulate", *short_tiny_args(tmp_path), "--seed", "1", "--repeat-of", "0", "--line-offset", "40",
             "--start-error-m", "150", "--output", bag, "--no-progress", "--no-figure")
     assert r.returncode == 0, r.stderr
     cfg = PipelineConfig(prior_map=PriorMapConfig(bags=(str(processed / "out"),), offset_m=200.0))
@@ -136,7 +139,7 @@ def test_repeat_survey_relocalises_onto_the_prior_map_150_m_off(tiny_bag, proces
           f"{o['recall']:.2f} of {o['positive_sources']}, ATE {o['ate_dr_m']:.1f} -> {o['ate_corrected_m']:.1f} m")
     assert o["ate_dr_m"] > 100  # the start error is real
     assert o["wrong"] == 0, [c for c in o["closure_list"] if not c["correct"]]
-    assert o["positive_sources"] > 30 and o["recall"] >= 0.3
+    assert o["positive_sources"] > 30 and o["recall"] >= 0.3  # (measured 45 / 0.96)
     assert o["ate_corrected_m"] <= 0.3 * o["ate_dr_m"]
     _s, closures, _p = read_outputs(tmp_path / "out")  # on the wire: the prior's own ids and the map's name
     onto = [lc for lc in closures if lc.target_map]

@@ -3,6 +3,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
+# `bathy-lc simulate --preset tiny --config` overrides: tiny's first two lines and its revisit line (45 submaps,
+# half of tiny's 85), for the tests that run the whole pipeline (and a repeat survey onto its output) on 2 cores
+SHORT_TINY_YAML = """survey:
+  num_lines: 2
+"""
+
+
+def short_tiny_args(directory: Path) -> list[str]:
+    """``--preset tiny --config <SHORT_TINY_YAML written in directory>`` for `bathy-lc simulate`."""
+    path = Path(directory) / "short_tiny.yaml"
+    path.write_text(SHORT_TINY_YAML)
+    return ["--preset", "tiny", "--config", str(path)]
+
 
 def mission_config(**survey):
     """The cut-down `tiny` configuration (2 Hz odometry, 128 beams) with ``survey`` overrides."""
