@@ -254,7 +254,8 @@ def test_fallback_tries_the_untried_candidates_nearest_dr_first():
     def run(winner, fallback):
         cfg = DetectionConfig()
         cfg = dataclasses.replace(cfg, matching=dataclasses.replace(cfg.matching, max_registrations=3,
-                                                                    dr_fallback_registrations=fallback))
+                                                                    dr_fallback_registrations=fallback,
+                                                                    retarget_min_gain_m=0.0))
         det = LoopClosureDetector(cfg, None)
         calls = []
 
@@ -291,7 +292,8 @@ def test_a_weak_first_closure_keeps_looking_and_the_strongest_stays():
 
     def run(sigmas, prefer=True):
         cfg = DetectionConfig()
-        cfg = dataclasses.replace(cfg, matching=dataclasses.replace(cfg.matching, prefer_strong=prefer))
+        cfg = dataclasses.replace(cfg, matching=dataclasses.replace(cfg.matching, prefer_strong=prefer,
+                                                                    retarget_min_gain_m=0.0))
         det = LoopClosureDetector(cfg, None)
         calls = []
 
@@ -318,3 +320,51 @@ def test_a_weak_first_closure_keeps_looking_and_the_strongest_stays():
     assert calls == [1] and kept == [1]
     calls, kept, _, _ = run({1: 2.2, 2: 1.3}, prefer=False)
     assert calls == [1] and kept == [1]
+
+
+def test_a_closure_retargets_to_the_neighbour_it_predicts_overlaps_more():
+    """Pure ranking logic (registration stubbed): targets 1-4 of an earlier line, 50 m apart in DR (and in travel),
+    DR 30 m off at the revisit. The best-matched target 1 verifies and puts the source 45 m along the line from
+    its centre: chained through the DR from 1 to 2, the source lies 5 m from 2's centre, so 2 is registered from
+    that pose too and the smaller sigma stays. No retarget when the gain is below retarget_min_gain_m or the
+    neighbour is too far in travel; a neighbour that verifies weaker is the one not kept."""
+    from types import SimpleNamespace
+
+    def run(sigmas, along=45.0, gain=15.0, max_travel=400.0):
+        cfg = DetectionConfig()
+        cfg = dataclasses.replace(cfg, matching=dataclasses.replace(
+            cfg.matching, retarget_min_gain_m=gain, retarget_max_travel_m=max_travel))
+        det = LoopClosureDetector(cfg, None)
+        calls = []
+
+        def register(s, t, m, n, out, score=float("nan"), extra_inits=(), **kw):
+            calls.append((t.id, [(o, T.copy()) for o, T in extra_inits]))
+            if sigmas.get(t.id) is not None:
+                T = make_T(t=[along, 3.0, 0.0]) if t.id == 1 else make_T(t=[along - 50.0 * (t.id - 1), 3.0, 0.0])
+                out.append(SimpleNamespace(target_id=t.id, covariance=np.diag([sigmas[t.id] ** 2] * 6),
+                                           T_target_source=T))
+                det.stats.closures += 1
+                det.last_outcomes.append(CandidateOutcome(t.id, n, "closure"))
+        det._register = register
+        targets = {k: Submap(k, k, make_T(t=[30.0 + 50.0 * (k - 1), 0.0, 0.0]), 0, 0, np.zeros((1, 3), np.float32),
+                             50.0 * (k - 1)) for k in (1, 2, 3, 4)}
+        src = Submap(9, 9, make_T(t=[45.0, 3.0, 0.0]), 0, 0, np.zeros((1, 3), np.float32), 5000.0)
+        out = []
+        det._register_ranked(src, targets, [(30, 1, "m"), (12, 4, "m")], [(5, 2), (4, 3)], out)
+        return calls, [c.target_id for c in out], {o.target_id: o.status for o in det.last_outcomes}, det.stats
+
+    calls, kept, status, st = run({1: 1.0, 2: 0.6})
+    assert [c[0] for c in calls] == [1, 2] and kept == [2] and st.retarget_registrations == 1
+    (origin, T_chained), = calls[1][1]
+    assert origin == "chained" and np.allclose(T_chained, make_T(t=[-5.0, 3.0, 0.0]))  # 1's pose, through DR 1 -> 2
+    assert status == {1: "not_best", 2: "closure", 3: "too_few_matches", 4: "not_best"} and st.closures == 1
+    calls, kept, status, st = run({1: 1.0, 2: 1.4})  # the neighbour verifies weaker: the first stays
+    assert [c[0] for c in calls] == [1, 2] and kept == [1] and status[2] == "not_best" and st.closures == 1
+    calls, kept, status, _ = run({1: 1.0, 2: None})  # the neighbour fails: the first stays; 2's reason is its own
+    assert kept == [1] and status[1] == "closure" and 2 not in status  # (the stub records none)
+    calls, kept, _, st = run({1: 1.0, 2: 0.6}, along=20.0)  # 20 m from 1, 30 m from 2: no gain
+    assert [c[0] for c in calls] == [1] and kept == [1] and st.retarget_registrations == 0
+    calls, kept, _, _ = run({1: 1.0, 2: 0.6}, max_travel=40.0)  # 2 is 50 m of travel from 1: DR between them unsure
+    assert [c[0] for c in calls] == [1] and kept == [1]
+    calls, kept, _, _ = run({1: 1.0, 2: 0.6}, gain=0.0)  # off
+    assert [c[0] for c in calls] == [1] and kept == [1]

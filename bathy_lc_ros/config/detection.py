@@ -59,6 +59,12 @@ class MatchingConfig:
                                 "max_registrations) and keep the strongest; the others become not_best. Measured "
                                 "(SIMULATION, low_relief seed 1): the first to verify overlapped 0.26 (sigma 2.2 m, "
                                 "2.8 m off), the next 0.87 (sigma 1.3 m)")
+    retarget_min_gain_m: float = param(15.0, min=0.0, help="after a source's closure verified: an untried "
+                                       "candidate whose centre the closure (chained through the DR between the two "
+                                       "targets) puts at least this much nearer the source's centre overlaps it more; "
+                                       "it is registered too and the smaller horizontal sigma stays; 0 = off")
+    retarget_max_travel_m: float = param(400.0, min=0.0, help="retarget: only targets within this DR travel of the "
+                                         "closure's target (their relative DR is accurate)")
     dr_fallback_registrations: int = param(2, min=0, help="learned mode: when no candidate verified, this many "
                                            "of those not tried yet (nearest DR centre first; below min_matches: by "
                                            "GICP from the DR prior alone) are registered and verified the same way, "

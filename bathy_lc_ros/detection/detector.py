@@ -40,6 +40,7 @@ class DetectorStats:
     candidates_tested: int = 0  # candidates whose features were matched
     candidates_accepted: int = 0  # with >= min_matches
     dr_fallback_registrations: int = 0  # registered in the fallback (nearest DR first) after no candidate verified
+    retarget_registrations: int = 0  # registered because a closure predicted they overlap its source better
     closures: int = 0  # loop closures returned
     prior_candidates_tested: int = 0  # prior-map candidates whose features were matched
     prior_closures: int = 0  # of the closures, onto a prior map
@@ -154,14 +155,14 @@ class LoopClosureDetector:
 
     def _register(self, s: Submap, t: Submap, m, n_matches: int, out: list[LoopClosure],
                   score: float = float("nan"), C_dr: np.ndarray | None = None,
-                  max_sigma_m: float = float("inf")) -> None:
+                  max_sigma_m: float = float("inf"), extra_inits=()) -> None:
         t0 = time.perf_counter()
         if C_dr is None:  # within the mission: the drift model, scaled by what the closures so far showed
             C_dr = self.track.relative_covariance(t.id, s.id) * self.stats.dr_sigma_scale ** 2
         surface = self._surface(t)
         self.stats._add("verification", time.perf_counter() - t0)
         before = dict(self._verifier.time_s)
-        v = self._verifier.verify(s, t, m, n_matches, C_dr, surface)
+        v = self._verifier.verify(s, t, m, n_matches, C_dr, surface, extra_inits)
         for k, dt in self._verifier.time_s.items():
             self.stats._add(k, dt - before.get(k, 0.0))
         self.last_verdicts.append(v)
@@ -297,8 +298,40 @@ class LoopClosureDetector:
                 self.stats.dr_fallback_registrations += 1
                 self._register(s, targets[tid], m, n, closures, score, **kw)
             pool = pool[tried:]
+        if mc.retarget_min_gain_m > 0 and limit == 1 and len(closures) - n0 == 1:
+            self._retarget(s, targets, closures, pool, **kw)
         for reason, n, score, tid, _m in pool:
             self._reject(tid, n, reason, score=score)
+
+    def _retarget(self, s: Submap, targets: dict[int, Submap], closures: list[LoopClosure], pool: list, **kw) -> None:
+        """The closure found (closures[-1]) places ``s`` in its target's frame; chained through the DR between that
+        target and an untried one of ``pool`` (near in travel: their relative DR is good), it predicts where ``s``
+        lies in each. The one whose centre it predicts nearest, if by ``retarget_min_gain_m`` nearer than the
+        closure's own, overlaps ``s`` more: it is registered too (its own hypotheses plus the chained pose) and the
+        smaller horizontal sigma of the two stays. Its pool entry is removed (tried)."""
+        mc = self.config.matching
+        c = closures[-1]
+        t = targets[c.target_id]
+        best = None  # (predicted centre distance, pool index, T_target_source)
+        for i, (_reason, _n, _score, tid, _m) in enumerate(pool):
+            tp = targets[tid]
+            if abs(tp.travelled_m - t.travelled_m) > mc.retarget_max_travel_m:
+                continue
+            T_tp_s = inv(tp.T_odom_submap) @ t.T_odom_submap @ c.T_target_source
+            d = float(np.hypot(*T_tp_s[:2, 3]))
+            if best is None or d < best[0]:
+                best = (d, i, T_tp_s)
+        if best is None or best[0] > float(np.hypot(*c.T_target_source[:2, 3])) - mc.retarget_min_gain_m:
+            return
+        _reason, n, score, tid, m = pool.pop(best[1])
+        self.stats.retarget_registrations += 1
+        k = len(closures)
+        self._register(s, targets[tid], m, n, closures, score, extra_inits=[("chained", best[2])], **kw)
+        if len(closures) > k:
+            new = closures[-1]
+            loser = c if horizontal_sigma(new.covariance) <= horizontal_sigma(c.covariance) else new
+            del closures[k if loser is new else k - 1]
+            self._demote(loser.target_id)
 
     def _prior_closures(self, s: Submap, fs) -> list[LoopClosure]:
         """Closures of ``s`` onto the prior maps: ``s`` placed in their frame by the relocalisation estimate

@@ -158,7 +158,9 @@ class PairVerifier:
         return (1.0, 1.0) if origin.startswith("ransac") else (3.0, 2.0)
 
     # ------------------------------------------------------------------ verification
-    def verify(self, s: Submap, t: Submap, m, n_matches: int, C_dr: np.ndarray, surface: Surface) -> Verdict:
+    def verify(self, s: Submap, t: Submap, m, n_matches: int, C_dr: np.ndarray, surface: Surface,
+               extra_inits: list[tuple[str, np.ndarray]] = ()) -> Verdict:
+        """``extra_inits``: more (origin, T_target_source) initial poses for GICP (a neighbour's closure, chained)."""
         v = self.cfg.verification
         T_prior = inv(t.T_odom_submap) @ s.T_odom_submap
         Ps, Pt = np.asarray(s.points, dtype=float), np.asarray(t.points, dtype=float)
@@ -166,6 +168,7 @@ class PairVerifier:
         Pfit = Ps[::2]
         self._min_overlap = max(int(v.min_overlap_fraction * len(Pfit)), 12)
         inits, coarse_status = self._coarse(s, t, m, T_prior)
+        inits += list(extra_inits)
         hyps: list[Hypothesis] = []
         self._add(inits, hyps, Ps, Pt, Pfit, surface, T_prior, C_dr)
         verdict = self._decide(s, t, hyps, coarse_status, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface)

@@ -80,6 +80,7 @@ def print_summary(summary: dict) -> None:
             ("submaps", summary["submaps"]),
             ("candidates tested", summary["detector"].get("candidates_tested", "-")),
             ("registered in the DR-nearest fallback", summary["detector"].get("dr_fallback_registrations", "-")),
+            ("registered to retarget (better overlap)", summary["detector"].get("retarget_registrations", "-")),
             ("closures accepted", summary["closures_accepted"]),
             ("closures rejected (detector)", _rejected(summary["detector"])),
             ("closures rejected (back-end)", summary["closures_rejected_by_backend"]),
