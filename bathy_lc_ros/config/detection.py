@@ -59,10 +59,13 @@ class MatchingConfig:
                                 "max_registrations) and keep the strongest; the others become not_best. Measured "
                                 "(SIMULATION, low_relief seed 1): the first to verify overlapped 0.26 (sigma 2.2 m, "
                                 "2.8 m off), the next 0.87 (sigma 1.3 m)")
-    retarget_min_gain_m: float = param(15.0, min=0.0, help="after a source's closure verified: an untried "
+    retarget_min_gain_m: float = param(0.0, min=0.0, help="after a source's closure verified: an untried "
                                        "candidate whose centre the closure (chained through the DR between the two "
                                        "targets) puts at least this much nearer the source's centre overlaps it more; "
-                                       "it is registered too and the smaller horizontal sigma stays; 0 = off")
+                                       "it is registered too and the smaller horizontal sigma stays; 0 = off. "
+                                       "Measured at 15 m (SIMULATION, 15 family runs, docs/verification.md): 65 "
+                                       "closures moved, their errors 46 -> 32 m / 22 -> 17 deg summed, but the "
+                                       "back-end's ATE worse on 12 of 15 runs (sum 89 -> 95 m): off by default")
     retarget_max_travel_m: float = param(400.0, min=0.0, help="retarget: only targets within this DR travel of the "
                                          "closure's target (their relative DR is accurate)")
     dr_fallback_registrations: int = param(2, min=0, help="learned mode: when no candidate verified, this many "

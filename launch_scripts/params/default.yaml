@@ -79,7 +79,7 @@
         max_closures_per_source: 3
         max_registrations: 3
         prefer_strong: true
-        retarget_min_gain_m: 15.0
+        retarget_min_gain_m: 0.0
         retarget_max_travel_m: 400.0
         dr_fallback_registrations: 2
       registration:
