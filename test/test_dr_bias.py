@@ -233,3 +233,18 @@ def test_markov_bias_keeps_clustered_closure_errors_local():
     ate_walk = _run(BackendConfig(dr_bias=False), gt2, dr2, t2, travel2)[0]
     ate_gm = _run(BackendConfig(dr_bias_correlation_s=600.0), gt2, dr2, t2, travel2)[0]
     assert ate_gm < 0.8 * ate_walk
+
+
+def test_a_smaller_residual_random_walk_lets_the_bias_explain_the_drift():
+    """The same constant drift as above with noise-free DR: with the DR factors' horizontal sigma cut to a tenth
+    (``dr_residual_fraction``), the random walk no longer takes part of the discrepancy: the bias estimate reaches
+    the true drift and the whole trajectory follows; the PCM / gate drift model is unchanged (both keep the 4)."""
+    gt, dr, t, travel = _lawnmower(scale=0.0, course_deg=0.0, drift=(0.010, -0.007))
+    ate_full, pg_full = _run(BackendConfig(), gt, dr, t, travel)
+    ate_tenth, pg = _run(BackendConfig(dr_residual_fraction=0.1), gt, dr, t, travel)
+    print(f"ATE with the drift model's random walk {ate_full:.2f} m, a tenth of it {ate_tenth:.2f} m")
+    assert pg.stats["closures_accepted"] == pg_full.stats["closures_accepted"] == 4
+    assert ate_tenth < 0.5 * ate_full
+    full = np.linalg.norm(pg_full.dr_bias().drift_mps) / np.hypot(0.010, 0.007)
+    tenth = np.linalg.norm(pg.dr_bias().drift_mps) / np.hypot(0.010, 0.007)
+    assert abs(tenth - 1.0) < 0.1 and abs(tenth - 1.0) < 0.5 * abs(full - 1.0)

@@ -99,6 +99,8 @@ class PoseGraph(ClosureSelection):
         """The drift model's segment noise: variance grows linearly with distance (a random walk), so the
         accumulated DR uncertainty does not depend on the submap spacing."""
         sig = np.sqrt(np.diag(self.drift.segment_covariance(distance_m)))
+        if self.config.dr_bias:  # the bias factor explains the systematic part
+            sig[:2] = np.maximum(sig[:2] * self.config.dr_residual_fraction, self.drift.cfg.min_sigma_trans_m)
         return gtsam.noiseModel.Diagonal.Sigmas(sig[_PERM])  # gtsam order
 
     def _add_bias(self, mission: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,

@@ -51,6 +51,11 @@ class BackendConfig:
     dr_bias_course_sigma_deg: float = param(1.0, min=1e-4, max=30.0, help="DR bias prior: course bias sigma, deg "
                                             "(looser priors let a closure 20 m off between distant submaps into the "
                                             "graph, test/test_backend.py).")
+    dr_residual_fraction: float = param(1.0, min=1e-3, max=1.0, help="With dr_bias on: the DR factors' "
+                                        "horizontal translation sigma is the drift model's times this, the random "
+                                        "part of the DR error once its bias is estimated (the drift model itself "
+                                        "bounds the whole DR error: the detector's DR gate and PCM keep it). 1 = "
+                                        "the drift model's.")
     dr_bias_drift_sigma_mps: float = param(0.01, min=1e-6, max=2.0, help="DR bias prior: constant position drift "
                                            "sigma per horizontal axis, m/s.")
 
