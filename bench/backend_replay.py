@@ -88,6 +88,47 @@ def _closures(rec: dict, gt: GroundTruth, which: str, cov_scale: float) -> list:
     return out
 
 
+def _with_distortion(rec: dict, closures: list, path: Path, mode: str) -> list:
+    """The closures with the (shear, stretch) the verifier's distortion refinement measures for them
+    (detection/verify.py ``_accept``: GICP from the recorded pose, then verification/refine.py), cached next to the
+    recording. ``mode``: ``full``, or ``shear`` (the stretch left out)."""
+    from bathy_lc_ros.detection.registration import gicp_align
+    from bathy_lc_ros.verification.refine import refine_with_distortion
+    from bathy_lc_ros.verification.surface import build_surface
+
+    cfg = from_dict(EvaluationConfig, rec["config"])
+    det, frac = cfg.pipeline.detection, cfg.pipeline.drift.horizontal_fraction
+    v = det.verification
+    sig = (v.distortion_prior_factor * frac, 0.5 * v.distortion_prior_factor * frac)
+    cache = path.with_suffix(".distortion.pkl")
+    if cache.exists():
+        meas = pickle.loads(cache.read_bytes())
+    else:
+        by_id = {s.id: s for s in rec["submaps"]}
+        meas = []
+        for lc in rec["offered"]:
+            s, t = by_id[lc.source_id], by_id[lc.target_id]
+            surf = build_surface(np.asarray(t.points, dtype=float))
+            T0 = gicp_align(s.points, t.points, lc.T_target_source, det.registration).T_target_source
+            rf = refine_with_distortion(surf.points, surf.normals, np.asarray(s.points, dtype=float)[::2], T0,
+                                        sigma_shear=sig[0], sigma_stretch=sig[1], tau=v.fit_tau_m,
+                                        max_dist=v.fit_max_dist_m, sigma_n=0.05)
+            ok = (rf.distortion_cov is not None and abs(rf.shear) <= v.distortion_max_sigmas * sig[0]
+                  and abs(rf.stretch) <= v.distortion_max_sigmas * sig[1])
+            meas.append((rf.shear, rf.stretch, rf.distortion_cov) if ok else None)
+        cache.write_bytes(pickle.dumps(meas))
+    out = []
+    for lc, m in zip(closures, meas):
+        if m is None:
+            out.append(lc)
+            continue
+        C = m[2] * v.distortion_sigma_scale ** 2
+        if mode == "shear":
+            C = np.diag([C[0, 0], 1e2])  # the stretch: no information
+        out.append(dataclasses.replace(lc, distortion=np.array(m[:2]), distortion_covariance=C))
+    return out
+
+
 def replay_one(rec: dict, backend_cfg, drift_cfg, radius_m: float, closures: list) -> dict:
     """The pipeline's back-end calls (pipeline/offline.py ``_record_submap`` / ``_on_submap``) on recorded input."""
     graph = PoseGraph(backend_cfg, drift_cfg)
@@ -139,17 +180,19 @@ def _bias_text(b) -> str:
     return f"{b.scale * 100:+.2f} % / {math.degrees(b.course_rad):+.2f} deg"
 
 
-def replay(runs: Path, variants: list[tuple[str, list[str]]], which: str, cov_scale: float = 1.0, only: str = ""
-           ) -> list[dict]:
+def replay(runs: Path, variants: list[tuple[str, list[str]]], which: str, cov_scale: float = 1.0, only: str = "",
+           distortion: str = "none") -> list[dict]:
     """Every recording under ``runs`` through the back-end of each variant (name, overrides) → one row per run."""
     rows = []
-    paths = sorted(runs.glob(f"{only}*.pkl"))
+    paths = sorted(p for p in runs.glob(f"{only}*.pkl") if not p.name.endswith(".distortion.pkl"))
     if not paths:
         raise SystemExit(f"{runs}: no recordings (*.pkl) to replay; run `record` first")
     for path in paths:
         rec = pickle.loads(path.read_bytes())
         gt = GroundTruth(rec["gt"])
         closures = _closures(rec, gt, which, cov_scale)
+        if distortion != "none":
+            closures = _with_distortion(rec, closures, path, distortion)
         td = rec["true_dr"]
         row = {"run": path.stem, "ate_dr_m": rec["ate_dr_m"], "recorded_m": rec["ate_corrected_m"],
                "offered": len(closures),
@@ -214,6 +257,9 @@ def main(argv=None) -> int:
                                                               "true_translation"))
     q.add_argument("--cov-scale", type=float, default=1.0, help="multiply the closures' covariances by this")
     q.add_argument("--only", default="", help="replay the runs whose name starts with this")
+    q.add_argument("--distortion", default="none", choices=("none", "full", "shear"),
+                   help="give the closures the DR distortion (shear, stretch) the verifier measures (for "
+                   "backend.distortion_bias; computed once per recording and cached); shear: the stretch left out")
     q.add_argument("--report", type=Path, help="write results.md / results.json here (a new folder)")
     a = p.parse_args(argv)
     if a.cmd == "record":
@@ -228,14 +274,15 @@ def main(argv=None) -> int:
         from bathy_lc_ros.io.outputs import StagedOutput
         staged = StagedOutput(a.report, "backend-replay-report", create=True, flag="--report",
                               command="bench/backend_replay.py")
-    rows = replay(a.runs, variants, a.closures, a.cov_scale, a.only)
+    rows = replay(a.runs, variants, a.closures, a.cov_scale, a.only, a.distortion)
     if staged is not None:
         import subprocess
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                                 cwd=Path(__file__).parent).stdout.strip()
         meta = {"command": "python bench/backend_replay.py " + " ".join(argv or sys.argv[1:]), "commit": commit,
                 "date": time.strftime("%Y-%m-%d %H:%M"),
-                "closures": a.closures + (f", covariances x {a.cov_scale:g}" if a.cov_scale != 1.0 else "")}
+                "closures": a.closures + (f", covariances x {a.cov_scale:g}" if a.cov_scale != 1.0 else "")
+                + ("" if a.distortion == "none" else f", with their DR distortion ({a.distortion})")}
         try:
             write_report(staged.work_path, rows, variants, meta)
             staged.commit()

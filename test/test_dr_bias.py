@@ -248,3 +248,51 @@ def test_a_smaller_residual_random_walk_lets_the_bias_explain_the_drift():
     full = np.linalg.norm(pg_full.dr_bias().drift_mps) / np.hypot(0.010, 0.007)
     tenth = np.linalg.norm(pg.dr_bias().drift_mps) / np.hypot(0.010, 0.007)
     assert abs(tenth - 1.0) < 0.1 and abs(tenth - 1.0) < 0.5 * abs(full - 1.0)
+
+
+def test_closures_distortion_measures_the_similarity_that_relative_poses_cannot_see():
+    """A constant course bias (0.4 deg) and DVL scale error (0.4 %) alone turn and stretch the whole DR trajectory
+    about its start: every revisit stays consistent, so closures at their true relative poses change nothing. The
+    submaps' along-track distortion measures both (verification/refine.py); carried by the closures
+    (``distortion``, each 0.3 deg / 0.3 % off at random) the bias is found and the whole mission corrected. The
+    measurement stands and falls with its closure."""
+    gt, dr, t, travel = _lawnmower(scale=0.004, course_deg=0.4, drift=(0.0, 0.0))
+    ate_dr = float(np.sqrt(np.mean([np.linalg.norm(a[:2, 3] - b[:2, 3]) ** 2 for a, b in zip(dr, gt)])))
+    rng = np.random.default_rng(3)
+    sig = np.array([math.radians(0.3), 0.003])
+
+    def run(cfg, with_distortion):
+        pg = PoseGraph(cfg)
+        cov = np.diag([0.05 ** 2] * 3 + [math.radians(0.05) ** 2] * 3)
+        pairs = []
+        for k in range(len(gt)):
+            pg.add_submap(k, int(t[k] * NS), dr[k], travelled_m=float(travel[k]))
+            if k < len(gt) - 7:
+                continue
+            for j in range(len(gt) - 7):
+                if np.linalg.norm(gt[j][:2, 3] - gt[k][:2, 3]) < 30.0:
+                    d = np.array([math.radians(0.4), 0.004]) + rng.normal(0.0, sig)
+                    pg.add_loop_closure(LoopClosure(k, j, int(t[k] * NS), int(t[j] * NS), geo.inv(gt[j]) @ gt[k],
+                                                    cov, 100, 0.0, 0.0, distortion=d if with_distortion else None,
+                                                    distortion_covariance=np.diag(sig ** 2)))
+                    pairs.append((k, j))
+        P = pg.optimized_poses()
+        e = [np.linalg.norm(P[k][:2, 3] - gt[k][:2, 3]) for k in range(len(gt))]
+        return float(np.sqrt(np.mean(np.square(e)))), pg, pairs
+
+    ate_plain, pg_plain, _ = run(BackendConfig(distortion_bias="course_scale"), False)
+    ate_off, _, _ = run(BackendConfig(), True)  # off by default
+    ate_dist, pg, pairs = run(BackendConfig(distortion_bias="course_scale"), True)
+    ate_course, pg_course, _ = run(BackendConfig(distortion_bias="course"), True)
+    est = pg.dr_bias()
+    print(f"ATE DR {ate_dr:.2f} m; closures {ate_plain:.2f} m; with their distortion {ate_dist:.2f} m "
+          f"(scale {est.scale * 100:.2f} %, course {math.degrees(est.course_rad):.2f} deg)")
+    assert pg.stats["closures_accepted"] == pg_plain.stats["closures_accepted"] == 4
+    assert ate_dr > 3.0 and ate_plain > 0.9 * ate_dr and ate_off == pytest.approx(ate_plain, abs=1e-6)
+    assert ate_dr > ate_course > ate_dist and abs(pg_course.dr_bias().scale) < 1e-4  # the turn only
+    assert ate_dist < 0.5 * ate_dr  # 4 measurements, each 0.3 deg / 0.3 %: their mean is ~0.15 deg / % off
+    assert abs(est.scale - 0.004) < 0.002 and abs(math.degrees(est.course_rad) - 0.4) < 0.25
+    for pair in pairs:  # the measurements leave with their closures: back to the zero prior
+        pg.remove_loop_closure(*pair, "test")
+    est = pg.dr_bias()
+    assert abs(est.scale) < 1e-4 and abs(math.degrees(est.course_rad)) < 0.01

@@ -249,6 +249,9 @@ def test_distortion_refinement_recovers_the_shear_and_the_true_pose():
     e_rigid, e_ref = geo.pose_error(rigid, T_true), geo.pose_error(rf.T_target_source, T_true)
     assert e_ref[0] < 0.6 and e_ref[0] < 0.7 * e_rigid[0] and e_ref[1] < 0.8 * e_rigid[1], (e_rigid, e_ref)
     assert abs(np.degrees(rf.shear) - 1.2) < 0.3
+    # its data covariance (what the back-end gets, x distortion_sigma_scale 3): the error within 3 such sigmas
+    sb, sk = 3.0 * np.sqrt(np.diag(rf.distortion_cov))
+    assert abs(rf.shear - b) < 3 * sb and abs(rf.stretch - k) < 3 * sk and sb < np.radians(0.5), (sb, sk)
     # no distortion: nothing to undo, the pose stays
     Pt, Ps, T_true = distorted_pair(ROUGH, 0.0, 0.0, rng)
     S = build_surface(Pt)

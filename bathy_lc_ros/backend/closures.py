@@ -31,6 +31,7 @@ drift model more optimistic than the vehicle, hold out every closure of a region
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -42,7 +43,7 @@ from ..types import LoopClosure
 from ..verification.drift import mahalanobis2
 from .convert import _PERM2, check_covariance, check_T, to_gtsam_cov
 from .convert import key as _key, pose3 as _pose3
-from .dr_bias import bias_relative_covariance
+from .dr_bias import bias_key, bias_relative_covariance, distortion_bias_factor
 from .pcm import Key, PoolEntry
 
 log = logging.getLogger("bathy_lc_ros.backend")
@@ -60,9 +61,14 @@ class _Closure:
     lc: LoopClosure
     T: np.ndarray  # validated T_target_source
     cov: np.ndarray  # floored covariance (what the factor and the tests use)
-    factor: gtsam.NonlinearFactor
+    factor: gtsam.NonlinearFactor  # the relative pose (BetweenFactorPose3)
+    extra: tuple = ()  # factors that stand and fall with it: its DR-distortion measurement of the bias
     gated_at: int = -1  # graph version of the last gate evaluation
     gate_m2: float = float("nan")
+
+    @property
+    def factors(self) -> tuple:
+        return (self.factor, *self.extra)
 
 
 class ClosureSelection:
@@ -82,14 +88,35 @@ class ClosureSelection:
         floor = np.r_[np.full(3, c.min_closure_sigma_trans_m), np.full(3, np.radians(c.min_closure_sigma_rot_deg))]
         return cov + np.diag(np.maximum(floor ** 2 - np.diag(cov), 0.0))  # PSD addition keeps it PD
 
-    def _closure_noise(self, cov: np.ndarray) -> gtsam.noiseModel.Base:
+    def _distortion_factors(self, lc: LoopClosure) -> tuple:
+        """The closure's DR-distortion measurement (course bias, scale error) as a factor on this mission's bias:
+        () without one, with the bias off or a Gauss-Markov bias, or onto a prior map (another vehicle run)."""
         c = self.config
-        gauss = gtsam.noiseModel.Gaussian.Covariance(to_gtsam_cov(cov))
+        d, C = lc.distortion, lc.distortion_covariance
+        if (c.distortion_bias == "off" or not c.dr_bias or c.dr_bias_correlation_s > 0.0 or lc.target_map
+                or d is None or C is None):
+            return ()
+        d, C = np.asarray(d, dtype=float), np.asarray(C, dtype=float)
+        if d.shape != (2,) or C.shape != (2, 2) or not (np.all(np.isfinite(d)) and np.all(np.isfinite(C))) \
+                or not np.allclose(C, C.T) or np.linalg.eigvalsh(C)[0] <= 0.0:
+            log.warning("loop closure %s -> %s: unusable distortion %s / %s; its bias measurement is left out",
+                        lc.source_id, lc.target_id, d, C)
+            return ()
+        course_only = c.distortion_bias == "course"
+        noise = gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(C[0, 0])) if course_only \
+            else gtsam.noiseModel.Gaussian.Covariance(C)
+        return (distortion_bias_factor(bias_key(0), d, self._robust(noise), course_only),)
+
+    def _robust(self, gauss: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
+        c = self.config
         if c.robust_kernel == "cauchy":
             return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(c.robust_param), gauss)
         if c.robust_kernel == "huber":
             return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(c.robust_param), gauss)
         return gauss
+
+    def _closure_noise(self, cov: np.ndarray) -> gtsam.noiseModel.Base:
+        return self._robust(gtsam.noiseModel.Gaussian.Covariance(to_gtsam_cov(cov)))
 
     def add_loop_closure(self, lc: LoopClosure) -> bool:
         """Offer a closure (BetweenFactor(target, source, T_target_source)); True when it is in the graph after
@@ -126,7 +153,7 @@ class ClosureSelection:
                             src, tgt, stamp, sid, self._nodes[self._index[sid]].stamp_ns)
         cov = self._floored(cov)
         factor = gtsam.BetweenFactorPose3(_key(tgt), _key(src), _pose3(T_target_source), self._closure_noise(cov))
-        self._closures[pair] = _Closure(lc, T_target_source, cov, factor)
+        self._closures[pair] = _Closure(lc, T_target_source, cov, factor, self._distortion_factors(lc))
         self._pairs[frozenset(pair)] = pair
         self._status.pop(pair, None)
         before = set(self._kept)
@@ -229,7 +256,7 @@ class ClosureSelection:
         return mahalanobis2(geo.se3_delta(R, rec.T), cov_rel + rec.cov)
 
     def _remove_factors(self, pairs: list[Key]) -> None:
-        idx = [self._kept.pop(k) for k in pairs]
+        idx = [i for k in pairs for i in self._kept.pop(k)]
         self._graph_cache = None
         self._version += 1
         # on failure _update rebuilds from self._graph, which no longer has them: removed either way
@@ -239,7 +266,8 @@ class ClosureSelection:
         """Add the closures' factors in one update (one at a time if that fails) → those iSAM2 refused."""
         g = gtsam.NonlinearFactorGraph()
         for k in pairs:
-            g.add(self._closures[k].factor)
+            for f in self._closures[k].factors:
+                g.add(f)
         result = self._update(g, gtsam.Values(), self.config.iterations_per_closure)
         if result is None:
             if len(pairs) == 1:
@@ -248,8 +276,9 @@ class ClosureSelection:
                             *pairs[0])
                 return list(pairs)
             return [k for p in pairs for k in self._add_factors([p])]
-        for k, i in zip(pairs, result.getNewFactorsIndices()):
-            self._kept[k] = int(i)
+        idx = iter(result.getNewFactorsIndices())
+        for k in pairs:
+            self._kept[k] = tuple(int(next(idx)) for _ in self._closures[k].factors)
         self._graph_cache = None
         self._version += 1
         return []

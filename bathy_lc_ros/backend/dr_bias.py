@@ -133,6 +133,28 @@ def dr_bias_factor(key_i: int, key_j: int, key_b: int, Z: np.ndarray, yaw_i: flo
     return gtsam.CustomFactor(noise, [key_i, key_j, key_b], error)
 
 
+def distortion_bias_factor(key_b: int, distortion: np.ndarray, noise: gtsam.noiseModel.Base,
+                           course_only: bool = False) -> gtsam.CustomFactor:
+    """A loop closure's measurement of the bias from the submaps' DR distortion (verification/refine.py): the
+    along-track shear b and stretch k that DR put into both submaps are the course bias and the scale error.
+    ``distortion`` = (b, k); error (course - b, scale - k), or (course - b) alone with ``course_only`` (``noise``
+    of that dimension). They are what loop closures cannot see otherwise: a constant course bias and scale factor
+    turn and stretch the whole DR trajectory about its start, which leaves every revisit consistent."""
+    shear, stretch = (float(v) for v in distortion)
+    J = np.zeros((1 if course_only else 2, 4))
+    J[0, 1] = 1.0  # bias vector (s, b, cx, cy)
+    if not course_only:
+        J[1, 0] = 1.0
+
+    def error(this, values: gtsam.Values, H) -> np.ndarray:
+        if H is not None:
+            H[0] = J
+        v = values.atVector(key_b)
+        return np.array([v[1] - shear]) if course_only else np.array([v[1] - shear, v[0] - stretch])
+
+    return gtsam.CustomFactor(noise, [key_b], error)
+
+
 def bias_sigmas(scale_sigma: float, course_sigma_deg: float, drift_sigma_mps: float) -> np.ndarray:
     """(4,) prior sigmas of (s, b rad, cx, cy)."""
     return np.array([scale_sigma, math.radians(course_sigma_deg), drift_sigma_mps, drift_sigma_mps])

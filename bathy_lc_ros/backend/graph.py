@@ -53,7 +53,7 @@ class PoseGraph(ClosureSelection):
         self._graph_cache: gtsam.NonlinearFactorGraph | None = None
         self._closures: dict[Key, _Closure] = {}  # the pool, by (source_id, target_id)
         self._pairs: dict[frozenset, Key] = {}
-        self._kept: dict[Key, int] = {}  # closures in the graph -> iSAM2 factor index (insertion order)
+        self._kept: dict[Key, tuple[int, ...]] = {}  # closures in the graph -> their iSAM2 factor indices
         self._pool = ConsistencyPool(chi2_threshold(6, c.pcm_level), enabled=c.pcm)
         self._gate_threshold = chi2_threshold(6, c.gate_level)
         self._version = 0  # bumped whenever the set of closure factors changes
@@ -78,7 +78,8 @@ class PoseGraph(ClosureSelection):
             g = gtsam.NonlinearFactorGraph()
             g.push_back(self._base)
             for k in self._kept:
-                g.add(self._closures[k].factor)
+                for f in self._closures[k].factors:
+                    g.add(f)
             self._graph_cache = g
         return self._graph_cache
 
@@ -313,9 +314,9 @@ class PoseGraph(ClosureSelection):
         self._isam = self._new_isam()
         g = self._graph
         if g.size():
-            idx = list(self._isam.update(g, self._estimate).getNewFactorsIndices())
-            for i, k in enumerate(self._kept):
-                self._kept[k] = int(idx[self._base.size() + i])
+            idx = iter(list(self._isam.update(g, self._estimate).getNewFactorsIndices())[self._base.size():])
+            for k in self._kept:  # the order of self._graph
+                self._kept[k] = tuple(int(next(idx)) for _ in self._closures[k].factors)
             self._estimate = self._isam.calculateEstimate()
 
     def update(self, iterations: int = 1) -> None:

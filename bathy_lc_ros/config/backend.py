@@ -56,6 +56,15 @@ class BackendConfig:
                                         "part of the DR error once its bias is estimated (the drift model itself "
                                         "bounds the whole DR error: the detector's DR gate and PCM keep it). 1 = "
                                         "the drift model's.")
+    distortion_bias: str = param("off", choices=("off", "course", "course_scale"), help="With a constant "
+                                 "dr_bias: a closure whose pose was refined with the submaps' along-track DR "
+                                 "distortion (detection.verification.distortion_refine) also measures the DR course "
+                                 "bias (the shear) and scale error (the stretch) DR put into both submaps: a factor "
+                                 "on the bias that stands and falls with the closure. Relative poses alone cannot "
+                                 "see them (they turn and stretch the whole DR trajectory about its start, which "
+                                 "leaves every revisit consistent). Measured (SIMULATION, bench/backend_replay.py, "
+                                 "docs/verification.md): the course estimates move to the simulator's, but the ATE "
+                                 "does not follow; the stretch is biased on flat seabed. off = neither.")
     dr_bias_drift_sigma_mps: float = param(0.01, min=1e-6, max=2.0, help="DR bias prior: constant position drift "
                                            "sigma per horizontal axis, m/s.")
 

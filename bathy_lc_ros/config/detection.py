@@ -274,6 +274,12 @@ class VerificationConfig:
                                          "(SIMULATION, weak_nav: 5x the drift the model assumes): right ones at "
                                          "3.0-3.2 sigma of stretch; the current-sheared pair of "
                                          "test_detection_verify at 22")
+    distortion_sigma_scale: float = param(3.0, min=1.0, max=100.0, help="the (shear, stretch) a refinement "
+                                          "measures goes to the back-end (backend.distortion_bias) with its data "
+                                          "covariance's sigmas times this: point-to-plane residuals are correlated "
+                                          "and their Hessian over-confident. Measured (SIMULATION, low_relief seed 0 "
+                                          "and flat seed 0, 43 closures, against the simulator's bias): errors 2.6-3.4 "
+                                          "Hessian sigmas RMS")
     information_normals_k: int = param(0, min=0, max=128, help="> 0: the published covariance and the effective "
                                        "slopes use normals from this many neighbours, with the information their "
                                        "own noise adds taken out (errors in variables, noise from local quadrics, "

@@ -257,6 +257,7 @@ class PairVerifier:
         if cc.require_improvement and before.overlap >= self._min_overlap and not best.fit.cost < before.cost:
             return Verdict("no_improvement", None, best, hyps, None, before.rms, best.fit.rms)
         T_pub, surf_pub, Pfit_pub, dist = T, surface, Pfit, None
+        distortion = distortion_cov = None
         if v.distortion_refine:
             t0 = time.perf_counter()
             rf = refine_with_distortion(surface.points, surface.normals, Pfit, T, sigma_shear=self.distortion_sigmas[0],
@@ -271,6 +272,9 @@ class PairVerifier:
                 T_pub, dist = rf.T_target_source, self.distortion_sigmas
                 surf_pub = build_surface(undistort(surface.points, rf.shear, rf.stretch))
                 Pfit_pub = undistort(Pfit, rf.shear, rf.stretch)
+                if rf.distortion_cov is not None:  # a measurement of the DR bias for the back-end
+                    distortion = np.array([rf.shear, rf.stretch])
+                    distortion_cov = rf.distortion_cov * v.distortion_sigma_scale ** 2
             self._t("refine", t0)
         model_error = self.model_error
         if mahalanobis2(se3_delta(T_prior, T_pub), C_dr) > self.gate:
@@ -295,7 +299,8 @@ class PairVerifier:
         lc = LoopClosure(source_id=s.id, target_id=t.id, source_stamp_ns=s.stamp_ns, target_stamp_ns=t.stamp_ns,
                          T_target_source=T_pub, covariance=info.covariance, num_matches=n_matches,
                          consistency_rms_before=c_before.rms, consistency_rms_after=c_after.rms,
-                         T_target_source_coarse=coarse)
+                         T_target_source_coarse=coarse, distortion=distortion,
+                         distortion_covariance=distortion_cov)
         return Verdict("closure", lc, best, hyps, info, before.rms, best.fit.rms, None, land_ratio)
 
     def information(self, surface: Surface, Pfit: np.ndarray, T_target_source: np.ndarray,

@@ -26,6 +26,8 @@ class Refined(NamedTuple):
     rms: float  # inlier point-to-plane RMS at the solution, m
     inliers: int
     iterations: int
+    distortion_cov: np.ndarray | None = None  # (2, 2) of (b, k) from the data alone (the pose marginalised, no
+    # prior; rms^2 scaled), None where the pair does not observe them (e.g. two submaps of parallel tracks)
 
 
 def undistort(P: np.ndarray, shear: float, stretch: float) -> np.ndarray:
@@ -51,6 +53,7 @@ def refine_with_distortion(target_points: np.ndarray, target_normals: np.ndarray
     b = k = 0.0
     w_prior = np.array([1.0 / sigma_shear ** 2, 1.0 / sigma_stretch ** 2]) * sigma_n ** 2
     rms, n_in, it = float("nan"), 0, 0
+    cov_bk = None
     for it in range(1, iterations + 1):
         Pt, Ps = undistort(Pt0, b, k), undistort(Ps0, b, k)
         tree = cKDTree(Pt)
@@ -80,6 +83,7 @@ def refine_with_distortion(target_points: np.ndarray, target_normals: np.ndarray
         J[:, 6] = np.einsum("ni,ni->n", m, dps_db) - np.einsum("ni,ni->n", n, dpt_db)
         J[:, 7] = np.einsum("ni,ni->n", m, dps_dk) - np.einsum("ni,ni->n", n, dpt_dk)
         H = J.T @ J
+        cov_bk = _data_covariance(H, rms)
         g = J.T @ r
         H[6, 6] += w_prior[0]
         H[7, 7] += w_prior[1]
@@ -94,4 +98,18 @@ def refine_with_distortion(target_points: np.ndarray, target_normals: np.ndarray
         k += step[7]
         if np.linalg.norm(step[:3]) < 1e-3 and np.linalg.norm(step[3:6]) < 1e-5:
             break
-    return Refined(T, float(b), float(k), rms, n_in, it)
+    return Refined(T, float(b), float(k), rms, n_in, it, cov_bk)
+
+
+def _data_covariance(H: np.ndarray, rms: float, max_cond: float = 1e8) -> np.ndarray | None:
+    """(2, 2) covariance of (b, k) from the data Hessian ``H`` (8, 8; pose first) with the pose marginalised: the
+    inverse of its Schur complement, times the residual variance. None when ill-conditioned (unobserved)."""
+    A, B, C = H[:6, :6], H[:6, 6:], H[6:, 6:]
+    try:
+        S = C - B.T @ np.linalg.solve(A, B)
+    except np.linalg.LinAlgError:
+        return None
+    w = np.linalg.eigvalsh(S)
+    if not np.isfinite(rms) or w[0] <= 0.0 or w[-1] > max_cond * w[0]:
+        return None
+    return np.linalg.inv(S) * rms ** 2

@@ -148,6 +148,7 @@
         distortion_refine: true
         distortion_prior_factor: 2.0
         distortion_max_sigmas: 5.0
+        distortion_sigma_scale: 3.0
         information_normals_k: 0
         cluster_m: 10.0
         covariance_scale: 1.0
@@ -168,6 +169,7 @@
       dr_bias_scale_sigma: 0.01
       dr_bias_course_sigma_deg: 1.0
       dr_residual_fraction: 1.0
+      distortion_bias: 'off'
       dr_bias_drift_sigma_mps: 0.01
       pcm: true
       pcm_level: 0.999
