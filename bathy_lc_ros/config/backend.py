@@ -64,7 +64,9 @@ class BackendConfig:
                                  "see them (they turn and stretch the whole DR trajectory about its start, which "
                                  "leaves every revisit consistent). Measured (SIMULATION, bench/backend_replay.py, "
                                  "docs/verification.md): the course estimates move to the simulator's, but the ATE "
-                                 "does not follow; the stretch is biased on flat seabed. off = neither.")
+                                 "does not follow; the stretch is biased on flat seabed. off = neither. In `process` (and the "
+                                 "replay); the /loop_closures message does not carry the distortion, so the "
+                                 "back-end node ignores it.")
     dr_bias_drift_sigma_mps: float = param(0.01, min=1e-6, max=2.0, help="DR bias prior: constant position drift "
                                            "sigma per horizontal axis, m/s.")
 
