@@ -181,14 +181,16 @@ def _bias_text(b) -> str:
 
 
 def replay(runs: Path, variants: list[tuple[str, list[str]]], which: str, cov_scale: float = 1.0, only: str = "",
-           distortion: str = "none") -> list[dict]:
-    """Every recording under ``runs`` through the back-end of each variant (name, overrides) → one row per run."""
-    rows = []
+           distortion: str = "none") -> tuple[list[dict], dict]:
+    """Every recording under ``runs`` through the back-end of each variant (name, overrides) → (one row per run,
+    the first recording's evaluation config: the base the variants override)."""
+    rows, base = [], None
     paths = sorted(p for p in runs.glob(f"{only}*.pkl") if not p.name.endswith(".distortion.pkl"))
     if not paths:
         raise SystemExit(f"{runs}: no recordings (*.pkl) to replay; run `record` first")
     for path in paths:
         rec = pickle.loads(path.read_bytes())
+        base = base or rec["config"]
         gt = GroundTruth(rec["gt"])
         closures = _closures(rec, gt, which, cov_scale)
         if distortion != "none":
@@ -209,18 +211,23 @@ def replay(runs: Path, variants: list[tuple[str, list[str]]], which: str, cov_sc
     print("sum ATE (m): DR {:.2f}  recorded {:.2f}  ".format(sum(r["ate_dr_m"] for r in rows),
                                                             sum(r["recorded_m"] for r in rows))
           + "  ".join(f"{n} {sum(r['variants'][n]['ate_m'] for r in rows):.2f}" for n in names) + "  (SIMULATION)")
-    return rows
+    return rows, base
 
 
-def write_report(report: Path, rows: list[dict], variants: list[tuple[str, list[str]]], meta: dict) -> None:
+def write_report(report: Path, rows: list[dict], variants: list[tuple[str, list[str]]], meta: dict,
+                 base_config: dict) -> None:
     import json
+
+    from bathy_lc_ros.config.base import dump_yaml
 
     names = [n for n, _ in variants]
     out = ["# Back-end replay (SIMULATION)", "",
            "The detector's closures of simulated missions (bathy_lc_ros/sim), recorded once, fed to the back-end "
            "of each variant in the pipeline's order (`bench/backend_replay.py`). ATE over the whole corrected "
            "trajectory, m; bias: the estimated DVL scale error / course bias (the simulator's in the last column).",
-           "", f"Command: `{meta['command']}`  ", f"Commit `{meta['commit']}`, {meta['date']}; closures: "
+           "", f"Command: `{meta['command']}` (recordings: `python bench/backend_replay.py record --presets "
+           "low_relief,flat,trench,sandwaves,weak_nav --seeds 0,1,2 --out /tmp/replay`, not committed: 20-40 MB "
+           "each)  ", f"Commit `{meta['commit']}`, {meta['date']}; closures: "
            f"{meta['closures']}.", "", "Variants:", ""]
     out += [f"- **{n}**: " + (", ".join(f"`{s}`" for s in sets) or "the defaults") for n, sets in variants]
     out += ["", "| run | ATE DR | recorded | " + " | ".join(f"{n} ATE (kept) | {n} bias" for n in names)
@@ -238,6 +245,7 @@ def write_report(report: Path, rows: list[dict], variants: list[tuple[str, list[
     (report / "results.md").write_text("\n".join(out) + "\n")
     (report / "results.json").write_text(json.dumps({"meta": meta, "variants": dict(variants), "runs": rows},
                                                     indent=1))
+    dump_yaml(from_dict(EvaluationConfig, base_config), report / "config.yaml")  # what the variants override
 
 
 def main(argv=None) -> int:
@@ -274,7 +282,7 @@ def main(argv=None) -> int:
         from bathy_lc_ros.io.outputs import StagedOutput
         staged = StagedOutput(a.report, "backend-replay-report", create=True, flag="--report",
                               command="bench/backend_replay.py")
-    rows = replay(a.runs, variants, a.closures, a.cov_scale, a.only, a.distortion)
+    rows, base = replay(a.runs, variants, a.closures, a.cov_scale, a.only, a.distortion)
     if staged is not None:
         import subprocess
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
@@ -284,7 +292,7 @@ def main(argv=None) -> int:
                 "closures": a.closures + (f", covariances x {a.cov_scale:g}" if a.cov_scale != 1.0 else "")
                 + ("" if a.distortion == "none" else f", with their DR distortion ({a.distortion})")}
         try:
-            write_report(staged.work_path, rows, variants, meta)
+            write_report(staged.work_path, rows, variants, meta, base)
             staged.commit()
         finally:
             staged.abort()
