@@ -28,7 +28,7 @@ import numpy as np
 from bathy_lc_ros.backend import PoseGraph
 from bathy_lc_ros.backend.self_check import SelfCheckedGraph
 from bathy_lc_ros.config.evaluation import EvaluationConfig, load_evaluation_config
-from bathy_lc_ros.config.base import from_dict, to_dict
+from bathy_lc_ros.config.base import flatten, from_dict, to_dict, unflatten
 from bathy_lc_ros.evaluation.ground_truth import GroundTruth
 from bathy_lc_ros.evaluation.metrics import ate
 from bathy_lc_ros.geometry import inv
@@ -158,20 +158,14 @@ def replay_one(rec: dict, backend_cfg, drift_cfg, radius_m: float, closures: lis
 def _config_with(cfg, sets: list[str]):
     """``cfg`` with dotted ``key=value`` overrides (keys under the EvaluationConfig, e.g.
     pipeline.backend.dr_residual_fraction=0.1), validated like a YAML."""
-    d = to_dict(cfg)
+    flat = flatten(cfg)
     for s in sets:
         key, _, val = s.partition("=")
-        node = d
-        *path, last = key.split(".")
-        for p in path:
-            if not isinstance(node.get(p), dict):
-                raise SystemExit(f"--variant {s}: no config section {p!r} in {key}")
-            node = node[p]
-        if last not in node:
+        if key not in flat:
             raise SystemExit(f"--variant {s}: no config key {key}")
-        old = node[last]
-        node[last] = val.lower() in ("1", "true", "yes") if isinstance(old, bool) else type(old)(val)
-    return from_dict(type(cfg), d)
+        old = flat[key]
+        flat[key] = val.lower() in ("1", "true", "yes") if isinstance(old, bool) else type(old)(val)
+    return from_dict(type(cfg), unflatten(flat))
 
 
 def _bias_text(b) -> str:

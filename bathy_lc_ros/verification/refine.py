@@ -53,7 +53,7 @@ def refine_with_distortion(target_points: np.ndarray, target_normals: np.ndarray
     b = k = 0.0
     w_prior = np.array([1.0 / sigma_shear ** 2, 1.0 / sigma_stretch ** 2]) * sigma_n ** 2
     rms, n_in, it = float("nan"), 0, 0
-    cov_bk = None
+    H_data = None  # the data Hessian of the last iteration (its (b, k) covariance is computed once, at the end)
     for it in range(1, iterations + 1):
         Pt, Ps = undistort(Pt0, b, k), undistort(Ps0, b, k)
         tree = cKDTree(Pt)
@@ -83,7 +83,7 @@ def refine_with_distortion(target_points: np.ndarray, target_normals: np.ndarray
         J[:, 6] = np.einsum("ni,ni->n", m, dps_db) - np.einsum("ni,ni->n", n, dpt_db)
         J[:, 7] = np.einsum("ni,ni->n", m, dps_dk) - np.einsum("ni,ni->n", n, dpt_dk)
         H = J.T @ J
-        cov_bk = _data_covariance(H, rms)
+        H_data = H.copy()
         g = J.T @ r
         H[6, 6] += w_prior[0]
         H[7, 7] += w_prior[1]
@@ -98,6 +98,7 @@ def refine_with_distortion(target_points: np.ndarray, target_normals: np.ndarray
         k += step[7]
         if np.linalg.norm(step[:3]) < 1e-3 and np.linalg.norm(step[3:6]) < 1e-5:
             break
+    cov_bk = None if H_data is None else _data_covariance(H_data, rms)
     return Refined(T, float(b), float(k), rms, n_in, it, cov_bk)
 
 
