@@ -217,6 +217,29 @@ def test_a_wide_correspondence_radius_pulls_an_edge_overlap_along_sand_wave_cres
         p.align(T_true, 0.0)
 
 
+def test_prepared_clouds_are_built_once_per_submap_and_register_as_a_pair_built_from_points(pair):
+    """The verifier's cache: one preparation per points array however many pairs it is in, reused only for the very
+    same array, least recently used evicted; a pair from prepared clouds registers exactly as GicpPair(Ps, Pt)."""
+    from bathy_lc_ros.detection.registration import GicpPair, PreparedClouds
+
+    Ps, Pt, T_true = pair
+    Ps32, Pt32 = Ps.astype(np.float32), Pt.astype(np.float32)  # submaps hold float32 points
+    cfg = RegistrationConfig()
+    cache = PreparedClouds(cfg, size=2)
+    a, b = cache.get(Ps32), cache.get(Pt32)
+    assert cache.get(Ps32) is a and cache.get(Pt32) is b
+    assert cache.get(Ps32.copy()) is not a  # equal values, another array: prepared anew (and a is evicted now)
+    assert cache.get(Pt32) is b and cache.get(Ps32) is not a
+    T0 = T_true @ make_T(rot_z(np.radians(2.0)), [1.5, -1.0, 0.2])
+    direct = GicpPair(Ps32, Pt32, cfg).align(T0)
+    cached = GicpPair.prepared(cache.get(Ps32), cache.get(Pt32), cfg).align(T0)
+    assert np.array_equal(direct.T_target_source, cached.T_target_source)
+    assert (direct.num_inliers, direct.fitness, direct.rmse) == (cached.num_inliers, cached.fitness, cached.rmse)
+    assert pose_error(cached.T_target_source, T_true)[0] < 0.1
+    with pytest.raises(ValueError, match="another voxel"):
+        GicpPair.prepared(a, b, dataclasses.replace(cfg, voxel_m=2.0))
+
+
 def test_gicp_validates_input(pair):
     Ps, Pt, T_true = pair
     with pytest.raises(ValueError):

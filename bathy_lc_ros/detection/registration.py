@@ -207,6 +207,56 @@ def _sg_prepare(P: np.ndarray, cfg: RegistrationConfig):
     return cloud, tree
 
 
+class PreparedCloud:
+    """One cloud ready for GICP, as source or target: the voxel-grid cloud with its covariances and k-d trees. Built
+    once per submap and reused for every pair it is in (:class:`PreparedClouds`); ``points`` is the (N, 3) cloud it
+    was built from."""
+
+    def __init__(self, points, cfg: RegistrationConfig, name: str = "points"):
+        self.points = _points(points, name, 10)
+        self.key = _prepare_key(cfg)
+        self.cloud, self.tree = _sg_prepare(self.points, cfg)
+        self.xyz = self.cloud.points()[:, :3]
+        self._kd = None
+
+    @property
+    def kd(self) -> cKDTree:
+        """scipy k-d tree of the voxel-grid points (fitness and RMSE of a registration onto this target)."""
+        if self._kd is None:
+            self._kd = cKDTree(self.xyz)
+        return self._kd
+
+
+def _prepare_key(cfg: RegistrationConfig) -> tuple:
+    return cfg.voxel_m, cfg.num_neighbors
+
+
+class PreparedClouds:
+    """A small LRU cache of :class:`PreparedCloud` keyed by the identity of the points array: a submap is prepared
+    once however many candidate pairs it is in (the entry holds the array, so its id cannot be reused meanwhile)."""
+
+    def __init__(self, cfg: RegistrationConfig, size: int = 24):
+        from collections import OrderedDict
+
+        self.cfg, self.size = cfg, int(size)
+        self._lru: "OrderedDict[int, PreparedCloud]" = OrderedDict()
+        self._src: dict[int, object] = {}
+
+    def get(self, points) -> PreparedCloud:
+        k = id(points)
+        hit = self._lru.get(k)
+        if hit is not None and self._src.get(k) is points and hit.key == _prepare_key(self.cfg):
+            self._lru.move_to_end(k)
+            return hit
+        pc = PreparedCloud(points, self.cfg)
+        self._lru[k], self._src[k] = pc, points
+        self._lru.move_to_end(k)
+        while len(self._lru) > self.size:
+            old, _ = self._lru.popitem(last=False)
+            self._src.pop(old, None)
+        return pc
+
+
 def _sg_align(tgt, tree, src, T_init: np.ndarray, cfg: RegistrationConfig, max_iterations: int):
     import small_gicp
 
@@ -289,11 +339,23 @@ class GicpPair:
     as many initial poses as wanted (multi-hypothesis registration). :func:`gicp_align` is the one-call API."""
 
     def __init__(self, source_pts, target_pts, cfg: RegistrationConfig):
-        self.Ps, self.Pt = _points(source_pts, "source_pts", 10), _points(target_pts, "target_pts", 10)
-        self.cfg = cfg
-        self.src, _ = _sg_prepare(self.Ps, cfg)
-        self.tgt, self.tree = _sg_prepare(self.Pt, cfg)
-        self._src_pts, self._tgt_kd = self.src.points()[:, :3], cKDTree(self.tgt.points()[:, :3])
+        self._init_prepared(PreparedCloud(source_pts, cfg, "source_pts"), PreparedCloud(target_pts, cfg, "target_pts"),
+                             cfg)
+
+    @classmethod
+    def prepared(cls, source: PreparedCloud, target: PreparedCloud, cfg: RegistrationConfig) -> "GicpPair":
+        """From clouds prepared already (:class:`PreparedClouds`) with the same ``cfg``."""
+        if source.key != _prepare_key(cfg) or target.key != _prepare_key(cfg):
+            raise ValueError("the prepared clouds were built with another voxel / neighbour configuration")
+        pair = cls.__new__(cls)
+        pair._init_prepared(source, target, cfg)
+        return pair
+
+    def _init_prepared(self, source: PreparedCloud, target: PreparedCloud, cfg: RegistrationConfig) -> None:
+        self.cfg, self.source, self.target = cfg, source, target
+        self.Ps, self.Pt = source.points, target.points
+        self.src, self.tgt, self.tree = source.cloud, target.cloud, target.tree
+        self._src_pts = source.xyz
 
     def align(self, T_init, max_correspondence_distance_m: float | None = None) -> Registration:
         """GICP from T_init. Backend ``cfg.backend``: 'small_gicp' or 'open3d'. Whatever the backend, the Hessian
@@ -321,7 +383,7 @@ class GicpPair:
         ev = _sg_align(self.tgt, self.tree, self.src, T, cfg, 1)  # Hessian at the final pose (r.H: one step behind)
         n_inl = int(ev.num_inliers)
         cov = hessian_covariance(ev.H, ev.error, n_inl, cfg)
-        d, _ = self._tgt_kd.query(transform_points(T, self._src_pts), distance_upper_bound=cfg.max_correspondence_distance_m)
+        d, _ = self.target.kd.query(transform_points(T, self._src_pts), distance_upper_bound=cfg.max_correspondence_distance_m)
         ok = np.isfinite(d)
         fitness, rmse = (float(ok.mean()), float(np.sqrt(np.mean(d[ok] ** 2)))) if ok.any() else (0.0, float("nan"))
         converged = converged and n_inl >= 6

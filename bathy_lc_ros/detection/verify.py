@@ -34,7 +34,7 @@ from ..verification.landscape import correlation_search, local_minima, shift_lan
 from ..verification.refine import refine_with_distortion, undistort
 from ..verification.surface import Surface, build_surface
 from .consistency import pair_consistency
-from .registration import GicpPair, Registration, ransac_hypotheses, rotation_angle_deg, svd_align
+from .registration import GicpPair, PreparedClouds, Registration, ransac_hypotheses, rotation_angle_deg, svd_align
 
 
 # a first verdict that a basin the learned and DR hypotheses missed could change: retried from correlation peaks
@@ -89,6 +89,8 @@ class PairVerifier:
         self._rigid_model_error = tuple(math.hypot(a, b) for a, b in zip(self.model_error, self._allowance))
         self.time_s = time_s if time_s is not None else {}
         self._pair, self._distorted = None, False  # per pair: GICP's prepared clouds, the gate in use
+        self._pair_points = None  # per pair: the (source, target) submaps' points arrays
+        self._clouds = PreparedClouds(cfg.registration)  # each submap prepared for GICP once, whatever the pairs
 
     def _t(self, key: str, t0: float) -> None:
         self.time_s[key] = self.time_s.get(key, 0.0) + time.perf_counter() - t0
@@ -118,8 +120,9 @@ class PairVerifier:
                 surface: Surface, T_prior: np.ndarray, C_dr: np.ndarray, max_corr_m: float | None = None) -> Hypothesis:
         """GICP from ``T_init`` (``max_corr_m``: its correspondence distance instead of the configured one)."""
         t0 = time.perf_counter()
-        if self._pair is None or self._pair.Ps is not Ps:
-            self._pair = GicpPair(Ps, Pt, self.cfg.registration)  # prepared once per candidate pair
+        if self._pair is None:
+            src, tgt = self._pair_points if self._pair_points is not None else (Ps, Pt)
+            self._pair = GicpPair.prepared(self._clouds.get(src), self._clouds.get(tgt), self.cfg.registration)
         reg = self._pair.align(T_init, max_corr_m)
         # not converged = still moving after max_iterations (a stuck or mm-oscillating GICP already stopped as settled,
         # registration._sg_align_chunked): slow, or creeping along a weak direction; it settles, or it keeps moving
@@ -164,7 +167,7 @@ class PairVerifier:
         v = self.cfg.verification
         T_prior = inv(t.T_odom_submap) @ s.T_odom_submap
         Ps, Pt = np.asarray(s.points, dtype=float), np.asarray(t.points, dtype=float)
-        self._pair, self._distorted = None, False
+        self._pair, self._distorted, self._pair_points = None, False, (s.points, t.points)
         Pfit = Ps[::2]
         self._min_overlap = max(int(v.min_overlap_fraction * len(Pfit)), 12)
         inits, coarse_status = self._coarse(s, t, m, T_prior)
@@ -347,6 +350,7 @@ class PairVerifier:
         Ps, Pt = np.asarray(s.points, dtype=float), np.asarray(t.points, dtype=float)
         Pfit = Ps[::2]
         self._pair, self._min_overlap, self._distorted = None, max(int(v.min_overlap_fraction * len(Pfit)), 12), False
+        self._pair_points = (s.points, t.points)
         T_prior = inv(t.T_odom_submap) @ s.T_odom_submap
         T = np.asarray(T_target_source, dtype=float)
         fit = fit_score(surface, Pfit, T, v.fit_tau_m, v.fit_max_dist_m)
