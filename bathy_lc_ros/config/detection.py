@@ -111,12 +111,12 @@ class RegistrationConfig:
     num_neighbors: int = param(20, min=5, help="neighbours for the per-point covariance")
     num_threads: int = param(1, min=1, help="GICP threads (small_gicp)")
     rotation_epsilon_deg: float = param(0.1, min=0.0, help="convergence: last rotation step below this")
-    translation_epsilon_m: float = param(5e-3, min=0.0, help="convergence: last translation step below this. "
-                                         "Measured (SIMULATION, 93 GICP runs from 2.5 m / 1.5 deg off the truth on "
-                                         "low relief, sand waves and flat seabed, 1 mm -> 5 mm): GICP time -14 to "
-                                         "-39 %, error to the truth unchanged (medians 0.40 / 1.65 / 0.78 m -> 0.39 / "
-                                         "1.66 / 0.76), poses 1-2 cm apart (median; at most 0.27 m, a creep along a "
-                                         "weak direction)")
+    translation_epsilon_m: float = param(1e-3, min=0.0, help="convergence: last translation step below this. "
+                                         "Measured (SIMULATION), not adopted: 5 mm cut GICP's time by 14-39 % on "
+                                         "recorded pairs at the same error to the truth, but over 10 family runs "
+                                         "(5 families x seeds 0-1) kept 201 correct closures instead of 205 (flat "
+                                         "18 / 16 -> 16 / 14) and the summed ATE rose from 65.6 to 70.5 m (flat "
+                                         "seed 1 1.37 -> 4.97 m)")
     cov_floor_trans_m: float = param(0.1, min=0.0, help="covariance floor: std added (in quadrature) to x, y, z; "
                                      "GICP's Hessian ignores correlated errors and is over-confident")
     cov_floor_rot_deg: float = param(0.2, min=0.0, help="covariance floor: std added (in quadrature) to "

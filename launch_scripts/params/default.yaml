@@ -99,7 +99,7 @@
         num_neighbors: 20
         num_threads: 1
         rotation_epsilon_deg: 0.1
-        translation_epsilon_m: 0.005
+        translation_epsilon_m: 0.001
         cov_floor_trans_m: 0.1
         cov_floor_rot_deg: 0.2
       consistency:
