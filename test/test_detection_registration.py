@@ -185,11 +185,11 @@ def test_chunked_gicp_stops_once_settled(monkeypatch, move_m, converged, iterati
 
     monkeypatch.setattr(registration, "_sg_align", fake)
     cfg = RegistrationConfig(stall_chunk_iterations=10, max_iterations=150)
-    T, ok, n = registration._sg_align_chunked(None, None, None, np.eye(4), cfg)
+    T, ok, n, _ = registration._sg_align_chunked(None, None, None, np.eye(4), cfg)
     assert (ok, n) == (converged, iterations) and sum(calls) == iterations and max(calls) == 10
     calls.clear()  # chunks off: one call of max_iterations, whatever it does
     cfg = dataclasses.replace(cfg, stall_chunk_iterations=0)
-    T, ok, n = registration._sg_align_chunked(None, None, None, np.eye(4), cfg)
+    T, ok, n, _ = registration._sg_align_chunked(None, None, None, np.eye(4), cfg)
     assert calls == [150] and not ok
 
 
@@ -238,6 +238,21 @@ def test_prepared_clouds_are_built_once_per_submap_and_register_as_a_pair_built_
     assert pose_error(cached.T_target_source, T_true)[0] < 0.1
     with pytest.raises(ValueError, match="another voxel"):
         GicpPair.prepared(a, b, dataclasses.replace(cfg, voxel_m=2.0))
+
+
+def test_a_lean_registration_lands_on_the_same_pose_without_its_hessian_step(pair):
+    """full=False (what the verifier asks for): the same pose and verdict as the full registration, no covariance,
+    the inliers of GICP's last step (one step behind the final pose: within a percent)."""
+    from bathy_lc_ros.detection.registration import GicpPair
+
+    Ps, Pt, T_true = pair
+    p = GicpPair(Ps, Pt, RegistrationConfig())
+    T0 = T_true @ make_T(rot_z(np.radians(3.0)), [4.0, -3.0, 0.5])
+    full, lean = p.align(T0), p.align(T0, full=False)
+    assert np.array_equal(full.T_target_source, lean.T_target_source) and full.converged and lean.converged
+    assert lean.covariance is None and lean.information is None and np.isnan(lean.fitness)
+    assert abs(lean.num_inliers - full.num_inliers) <= 0.01 * full.num_inliers
+    assert pose_error(lean.T_target_source, T_true)[0] < 0.1
 
 
 def test_gicp_validates_input(pair):

@@ -41,8 +41,8 @@ class Registration(NamedTuple):
     rmse: float  # RMS nearest-neighbour distance of those points (m)
     num_inliers: int  # GICP correspondences at the final pose
     iterations: int
-    information: np.ndarray  # (6, 6)
-    covariance: np.ndarray  # (6, 6)
+    information: np.ndarray | None  # (6, 6); None from GicpPair.align(full=False)
+    covariance: np.ndarray | None  # (6, 6)
 
 
 def _points(P, name: str, min_n: int = 1) -> np.ndarray:
@@ -267,9 +267,10 @@ def _sg_align(tgt, tree, src, T_init: np.ndarray, cfg: RegistrationConfig, max_i
                             translation_epsilon=cfg.translation_epsilon_m)
 
 
-def _sg_align_chunked(tgt, tree, src, T_init: np.ndarray, cfg: RegistrationConfig) -> tuple[np.ndarray, bool, int]:
+def _sg_align_chunked(tgt, tree, src, T_init: np.ndarray, cfg: RegistrationConfig) -> tuple[np.ndarray, bool, int,
+                                                                                         object]:
     """small_gicp GICP up to ``cfg.max_iterations`` in chunks of ``cfg.stall_chunk_iterations`` → (T, converged,
-    iterations). It stops when small_gicp converges, or when a chunk moves less than the stall tolerances: a settled
+    iterations, small_gicp's last result). It stops when small_gicp converges, or when a chunk moves less than the stall tolerances: a settled
     pose (Levenberg-Marquardt stuck rejecting every step, or a mm-level oscillation), which counts as converged."""
     chunk = cfg.stall_chunk_iterations or cfg.max_iterations
     check_stall = chunk < cfg.max_iterations  # one call (chunks off): small_gicp's own test alone
@@ -282,8 +283,8 @@ def _sg_align_chunked(tgt, tree, src, T_init: np.ndarray, cfg: RegistrationConfi
         iterations += min(int(r.iterations) + 1, n)
         if r.converged or (check_stall and np.linalg.norm(T[:3, 3] - T_prev[:3, 3]) < cfg.stall_translation_m
                            and rotation_angle_deg(T_prev, T) < cfg.stall_rotation_deg):
-            return T, True, iterations
-    return T, False, iterations
+            return T, True, iterations, r
+    return T, False, iterations, r
 
 
 def _o3d_align(Ps: np.ndarray, Pt: np.ndarray, T_init: np.ndarray, cfg: RegistrationConfig):
@@ -357,12 +358,15 @@ class GicpPair:
         self.src, self.tgt, self.tree = source.cloud, target.cloud, target.tree
         self._src_pts = source.xyz
 
-    def align(self, T_init, max_correspondence_distance_m: float | None = None) -> Registration:
+    def align(self, T_init, max_correspondence_distance_m: float | None = None, full: bool = True) -> Registration:
         """GICP from T_init. Backend ``cfg.backend``: 'small_gicp' or 'open3d'. Whatever the backend, the Hessian
         (hence the covariance) comes from a small_gicp GICP linearisation at the final pose. Converged: small_gicp's
         step test, or a settled pose (:func:`_sg_align_chunked`); for open3d, one more open3d iteration moves less
         than the epsilons. Fitness and RMSE are computed here the same way for both backends.
-        ``max_correspondence_distance_m``: instead of the configured one (the prepared clouds do not depend on it)."""
+        ``max_correspondence_distance_m``: instead of the configured one (the prepared clouds do not depend on it).
+        ``full`` False (small_gicp; for a caller that scores poses itself, as the verifier does): no Hessian step at the
+        final pose and no fitness query, so information and covariance are None, fitness and RMSE nan, and the
+        inliers are those of GICP's last step (one step behind, under the convergence epsilons)."""
         cfg = self.cfg
         if max_correspondence_distance_m is not None:
             if not max_correspondence_distance_m > 0:
@@ -371,8 +375,9 @@ class GicpPair:
         T_init = np.asarray(T_init, dtype=float)
         if T_init.shape != (4, 4) or not np.all(np.isfinite(T_init)):
             raise ValueError(f"T_init must be a finite (4, 4) matrix, got shape {T_init.shape}")
+        last = None
         if cfg.backend == "small_gicp":
-            T, converged, iterations = _sg_align_chunked(self.tgt, self.tree, self.src, T_init, cfg)
+            T, converged, iterations, last = _sg_align_chunked(self.tgt, self.tree, self.src, T_init, cfg)
         elif cfg.backend == "open3d":
             T, converged = _o3d_align(self.Ps, self.Pt, T_init, cfg)
             iterations = -1  # open3d does not report it
@@ -380,6 +385,9 @@ class GicpPair:
             raise ValueError(f"unknown GICP backend {cfg.backend!r}")
         if not np.all(np.isfinite(T)):
             raise ValueError("GICP returned a non-finite transform")
+        if not full and last is not None:
+            n_inl = int(last.num_inliers)
+            return Registration(T, converged and n_inl >= 6, float("nan"), float("nan"), n_inl, iterations, None, None)
         ev = _sg_align(self.tgt, self.tree, self.src, T, cfg, 1)  # Hessian at the final pose (r.H: one step behind)
         n_inl = int(ev.num_inliers)
         cov = hessian_covariance(ev.H, ev.error, n_inl, cfg)

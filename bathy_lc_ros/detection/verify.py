@@ -123,11 +123,11 @@ class PairVerifier:
         if self._pair is None:
             src, tgt = self._pair_points if self._pair_points is not None else (Ps, Pt)
             self._pair = GicpPair.prepared(self._clouds.get(src), self._clouds.get(tgt), self.cfg.registration)
-        reg = self._pair.align(T_init, max_corr_m)
+        reg = self._pair.align(T_init, max_corr_m, full=False)  # the fit is scored below
         # not converged = still moving after max_iterations (a stuck or mm-oscillating GICP already stopped as settled,
         # registration._sg_align_chunked): slow, or creeping along a weak direction; it settles, or it keeps moving
         if not reg.converged:
-            more = self._pair.align(reg.T_target_source, max_corr_m)
+            more = self._pair.align(reg.T_target_source, max_corr_m, full=False)
             settled = _close(more.T_target_source, reg.T_target_source, 0.3, 0.3)
             reg = more._replace(converged=bool(more.converged or settled))
         self._t("gicp", t0)
