@@ -233,28 +233,23 @@ def _prepare_key(cfg: RegistrationConfig) -> tuple:
 
 class PreparedClouds:
     """A small LRU cache of :class:`PreparedCloud` keyed by the identity of the points array: a submap is prepared
-    once however many candidate pairs it is in (the entry holds the array, so its id cannot be reused meanwhile)."""
+    once however many candidate pairs it is in (each entry holds its array, so the id cannot be reused meanwhile)."""
 
     def __init__(self, cfg: RegistrationConfig, size: int = 24):
         from collections import OrderedDict
 
         self.cfg, self.size = cfg, int(size)
-        self._lru: "OrderedDict[int, PreparedCloud]" = OrderedDict()
-        self._src: dict[int, object] = {}
+        self._lru: "OrderedDict[int, tuple[object, PreparedCloud]]" = OrderedDict()
 
     def get(self, points) -> PreparedCloud:
         k = id(points)
         hit = self._lru.get(k)
-        if hit is not None and self._src.get(k) is points and hit.key == _prepare_key(self.cfg):
-            self._lru.move_to_end(k)
-            return hit
-        pc = PreparedCloud(points, self.cfg)
-        self._lru[k], self._src[k] = pc, points
+        if hit is None or hit[0] is not points:
+            hit = self._lru[k] = (points, PreparedCloud(points, self.cfg))
         self._lru.move_to_end(k)
         while len(self._lru) > self.size:
-            old, _ = self._lru.popitem(last=False)
-            self._src.pop(old, None)
-        return pc
+            self._lru.popitem(last=False)
+        return hit[1]
 
 
 def _sg_align(tgt, tree, src, T_init: np.ndarray, cfg: RegistrationConfig, max_iterations: int):
@@ -270,8 +265,9 @@ def _sg_align(tgt, tree, src, T_init: np.ndarray, cfg: RegistrationConfig, max_i
 def _sg_align_chunked(tgt, tree, src, T_init: np.ndarray, cfg: RegistrationConfig) -> tuple[np.ndarray, bool, int,
                                                                                          object]:
     """small_gicp GICP up to ``cfg.max_iterations`` in chunks of ``cfg.stall_chunk_iterations`` → (T, converged,
-    iterations, small_gicp's last result). It stops when small_gicp converges, or when a chunk moves less than the stall tolerances: a settled
-    pose (Levenberg-Marquardt stuck rejecting every step, or a mm-level oscillation), which counts as converged."""
+    iterations, small_gicp's last result). It stops when small_gicp converges, or when a chunk moves less than the
+    stall tolerances: a settled pose (Levenberg-Marquardt stuck rejecting every step, or a mm-level oscillation),
+    which counts as converged."""
     chunk = cfg.stall_chunk_iterations or cfg.max_iterations
     check_stall = chunk < cfg.max_iterations  # one call (chunks off): small_gicp's own test alone
     T, done, iterations = np.asarray(T_init, dtype=float), 0, 0

@@ -121,6 +121,7 @@ class PairVerifier:
         """GICP from ``T_init`` (``max_corr_m``: its correspondence distance instead of the configured one)."""
         t0 = time.perf_counter()
         if self._pair is None:
+            # the submaps' own arrays (set per pair: the cache's keys), or those given when called on its own
             src, tgt = self._pair_points if self._pair_points is not None else (Ps, Pt)
             self._pair = GicpPair.prepared(self._clouds.get(src), self._clouds.get(tgt), self.cfg.registration)
         reg = self._pair.align(T_init, max_corr_m, full=False)  # the fit is scored below
