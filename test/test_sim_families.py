@@ -17,7 +17,7 @@ from bathy_lc_ros.sim.terrain import generate_terrain
 from bathy_lc_ros.sim.terrain_features import axis_crosses_rectangle
 
 DEPTH = 150.0
-NEW_PRESETS = ("sandwaves", "flat", "trench", "weak_nav", "low_relief", "noisy_mbes", "misnav")
+NEW_PRESETS = ("sandwaves", "flat", "trench", "weak_nav", "low_relief", "noisy_mbes", "misnav", "glacial")
 
 
 def _terrain(families, size=(800.0, 600.0), seed=0, res=1.0, **kw):
@@ -260,7 +260,9 @@ def test_new_presets_simulate_deterministically_in_their_seed(name):
     assert a.metadata["preset"] == name and len(a.pings) > 500
     assert a.metadata["revisit"]["footprint_overlap_fraction"] > 0.5
     s = a.metadata["terrain"]["surveyed"]
-    if name not in ("weak_nav", "misnav"):  # the demo terrain
+    if name == "glacial":
+        assert 450.0 < s["depth_min_m"] and s["depth_max_m"] < 550.0
+    elif name not in ("weak_nav", "misnav"):  # the demo terrain
         assert 100.0 < s["depth_min_m"] and s["depth_max_m"] < 200.0
     alt = a.gt.poses[:, 2, 3] - a.terrain.height(a.gt.poses[:, 0, 3], a.gt.poses[:, 1, 3])
     assert abs(np.median(alt) - cfg.survey.altitude_m) < 2.0
@@ -291,10 +293,49 @@ def test_preset_drift_and_geometry():
     assert dataclasses.replace(mn.dr, heading_deviation_deg=0.0, heading_deviation_phase_deg=0.0,
                                current_error_mps=0.0, current_period_h=demo.dr.current_period_h,
                                current_phase_deg=0.0) == demo.dr
+    gl = get_preset("glacial")  # the demo survey and sonar, 2.5x its drift
+    assert (gl.survey, gl.mbes) == (demo.survey, demo.mbes)
+    for key in ("heading_bias_deg", "heading_rw_deg_per_sqrt_h", "velocity_scale_error"):
+        assert getattr(gl.dr, key) == pytest.approx(2.5 * getattr(demo.dr, key))
     # The DR error at the revisit pairs scales with the drift: ~5x the demo's (same seed, cut-down survey).
     off = [simulate_mission(replace_section(_small(n), mbes=dict(num_beams=32)), 1).metadata["revisit"]
            ["dr_offset_median_m"] for n in ("demo", "weak_nav")]
     assert 4.0 < off[1] / off[0] < 6.0
+
+
+def _disc_relief(terrain, radius=100.0, step=4.0, spacing=150.0):
+    """Per disc of ``radius`` on a grid over the terrain: the std of the heights about their best-fit plane (m)."""
+    x0, x1, y0, y1 = terrain.extent
+    out = []
+    for cx in np.arange(x0 + radius, x1 - radius, spacing):
+        for cy in np.arange(y0 + radius, y1 - radius, spacing):
+            gx, gy = np.mgrid[cx - radius:cx + radius:step, cy - radius:cy + radius:step].reshape(2, -1)
+            inside = np.hypot(gx - cx, gy - cy) < radius
+            gx, gy = gx[inside], gy[inside]
+            h = terrain.height(gx, gy)
+            A = np.c_[gx, gy, np.ones_like(gx)]
+            out.append(float(np.std(h - A @ np.linalg.lstsq(A, h, rcond=None)[0])))
+    return np.array(out)
+
+
+def test_glacial_preset_is_subdued_and_elongated_along_the_flow():
+    """Between low_relief and the demo's relief within a submap, and weakly constrained along the ice flow:
+    the heights vary far less along the lineations than across them."""
+    medians = {}
+    for name in ("low_relief", "glacial", "demo"):
+        cfg = get_preset(name).terrain
+        t = generate_terrain(dataclasses.replace(cfg, regional_slope_deg=0.0), (0.0, 1400.0, 0.0, 1400.0),
+                             np.random.default_rng(0))
+        medians[name] = float(np.median(_disc_relief(t)))
+    assert medians["low_relief"] < 0.5 < 0.8 < medians["glacial"] < 2.2 < medians["demo"], medians
+    cfg = get_preset("glacial").terrain
+    t = _terrain(("lineations",), size=(1400.0, 1400.0), res=2.0, lineation_wavelength_m=cfg.lineation_wavelength_m,
+                 lineation_aspect=cfg.lineation_aspect, lineation_direction_deg=cfg.lineation_direction_deg)
+    th = math.radians(cfg.lineation_direction_deg)
+    x, y = np.mgrid[300.0:1100.0:10.0, 300.0:1100.0:10.0].reshape(2, -1)
+    along = t.height(x + 5 * math.cos(th), y + 5 * math.sin(th)) - t.height(x, y)
+    across = t.height(x - 5 * math.sin(th), y + 5 * math.cos(th)) - t.height(x, y)
+    assert np.std(along) < 0.25 * np.std(across)
 
 
 def test_flat_preset_relief_is_at_most_3_m_over_the_surveyed_area():

@@ -49,6 +49,11 @@ regional slope included. Seeds 0 / 1 / 2:
     velocity bias (15, -10) mm/s): revisit 48 / 33 / 70 m off (median; max 143 / 60 / 167 m) vs the demo's
     9.7 / 6.5 / 13.9 m (max 29 / 12 / 33 m), 5.0x; final error 155 / 64 / 177 m. Terrain as demo: relief
     46 / 63 / 51 m, depth 566-629 m.
+``glacial`` - a glacial shelf unlike the default mix: subdued mega-scale glacial lineations (1.5 m RMS, 120 m
+    apart, 20x longer than wide along 60 deg, so every submap is weakly constrained along the flow, which the
+    revisit line at 55 deg follows) + sparse ploughmarks (2 per km^2, 2 m deep) + a weak fractal, 500 m deep,
+    0.3 deg slope; detrended relief std ~1.4 m in a 100 m radius (demo ~2.6 m, low_relief ~0.3 m). Demo survey
+    and MBES; 2.5x the demo's DR drift: revisit 24 m off (median, max 71 m) on seed 0.
 ``noisy_mbes`` - a mis-specified sensor: ``low_relief`` with twice the MBES range noise (0.10 m + 0.2 % of range,
     times the incidence gain: ~0.4-0.8 m at the outer beams at 130 m depth, older or poorly calibrated multibeams).
     Terrain, survey and DR as ``low_relief``. The verifier's slope and sigma thresholds were measured at the
@@ -146,6 +151,18 @@ PRESETS.update({
 _LOW = PRESETS["low_relief"]
 PRESETS["noisy_mbes"] = dataclasses.replace(_LOW, name="noisy_mbes", mbes=dataclasses.replace(
     _LOW.mbes, range_noise_m=2 * _LOW.mbes.range_noise_m, range_noise_frac=2 * _LOW.mbes.range_noise_frac))
+PRESETS["glacial"] = SimConfig(
+    name="glacial",
+    terrain=TerrainConfig(families=("lineations", "ploughmarks", "fractal"), weights=(1.0, 1.0, 0.15),
+                          mean_depth_m=500.0, regional_slope_deg=0.3, lineation_amplitude_m=1.5,
+                          lineation_wavelength_m=120.0, lineation_aspect=20.0, ploughmark_density_per_km2=2.0,
+                          ploughmark_depth_m=2.0, ploughmark_berm_m=0.7),
+    survey=_DEMO.survey, mbes=_DEMO.mbes,
+    dr=dataclasses.replace(_DEMO.dr, heading_bias_deg=2.5 * _DEMO.dr.heading_bias_deg,
+                           heading_rw_deg_per_sqrt_h=2.5 * _DEMO.dr.heading_rw_deg_per_sqrt_h,
+                           velocity_scale_error=2.5 * _DEMO.dr.velocity_scale_error,
+                           velocity_bias_mps=tuple(2.5 * v for v in _DEMO.dr.velocity_bias_mps)),
+)
 
 
 DESCRIPTIONS: dict[str, str] = {
@@ -161,6 +178,8 @@ DESCRIPTIONS: dict[str, str] = {
     "weak_nav": "demo survey and terrain with 5x the demo's DR drift: large search region for loop closures",
     "misnav": "demo survey and terrain whose DR errors are not constant: a heading-dependent compass deviation "
               "(0.3 deg) and a mis-modelled current turning once in 3 h (1 cm/s): no constant bias explains them",
+    "glacial": "demo survey over a 500 m deep glacial shelf: subdued lineations (1.5 m, 120 m apart, elongated "
+               "along 60 deg, near the revisit line's course) + sparse ploughmarks; 2.5x the demo's DR drift",
     "noisy_mbes": "low_relief with twice the MBES range noise: a multibeam noisier than the verifier was measured at",
 }
 
