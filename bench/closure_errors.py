@@ -1,0 +1,67 @@
+"""Where the kept closures of one simulated mission err: direction against a seabed axis, and what the fit knew.
+
+    python bench/closure_errors.py --preset glacial --seed 1 --axis-deg 60
+
+Runs ours (evaluation/families.py's simulation, the evaluation config) and prints, per closure the back-end kept:
+its error to the truth (horizontal m, yaw deg), the error's direction against ``--axis-deg`` (ENU yaw of the seabed's
+weak axis: lineations' ice flow, sand-wave crests, a trench; -90..90, 0 = along it), the published sigma along
+the error, the data-only sigma along it (point-to-plane information at the published pose, no model error, no
+scaling) and the weakest effective slope (verification/information.py). SIMULATION.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from bathy_lc_ros.config.evaluation import load_evaluation_config
+from bathy_lc_ros.evaluation.families import simulate_one
+from bathy_lc_ros.evaluation.protocol_online import run_online_protocol
+from bathy_lc_ros.geometry import se3_delta
+from bathy_lc_ros.verification.information import constraint_information
+from bathy_lc_ros.verification.surface import build_surface
+
+
+def sigma_along(C: np.ndarray, u: np.ndarray) -> float:
+    """sqrt(u^T C u) for the (2, 2) block ``C`` and a unit vector ``u``."""
+    return math.sqrt(max(float(u @ C @ u), 0.0))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="glacial")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--axis-deg", type=float, default=60.0, help="ENU yaw of the seabed's weak axis")
+    ap.add_argument("--config", type=Path, help="EvaluationConfig YAML")
+    a = ap.parse_args(argv)
+    cfg = load_evaluation_config(a.config)
+    v = cfg.pipeline.detection.verification
+    with tempfile.TemporaryDirectory(prefix="closure_errors_") as tmp:
+        sim = simulate_one(a.preset, a.seed, Path(tmp))
+        r = run_online_protocol(sim[0], cfg, None, False, method="ours")
+    by_id = {s.id: s for s in r.pipeline.submaps}
+    print(f"{a.preset} seed {a.seed} (SIMULATION): {len(r.pipeline.closures)} kept closures; axis {a.axis_deg:.0f} deg")
+    print("source target  err_m  yaw_deg  dir_vs_axis_deg  sigma_pub_m  sigma_data_m  weakest_slope")
+    for lc in r.pipeline.closures:
+        s, t = by_id[lc.source_id], by_id[lc.target_id]
+        T_true = r.gt.relative(t.stamp_ns, s.stamp_ns)
+        d = se3_delta(lc.T_target_source, T_true)  # source frame, the covariance's convention
+        e = float(np.linalg.norm(d[:2]))
+        u = d[:2] / max(e, 1e-9)
+        yaw_w = math.atan2(s.T_odom_submap[1, 0], s.T_odom_submap[0, 0])  # source frame -> world (DR heading)
+        rel = (math.degrees(math.atan2(u[1], u[0]) + yaw_w) - a.axis_deg + 90.0) % 180.0 - 90.0
+        info = constraint_information(build_surface(np.asarray(t.points, dtype=float)),
+                                      np.asarray(s.points, dtype=float)[::2], lc.T_target_source,
+                                      max_dist=v.fit_max_dist_m, tau=v.fit_tau_m, min_effective_slope=0.0)
+        print(f"{lc.source_id:6d} {lc.target_id:6d}  {e:5.2f}  {math.degrees(abs(d[5])):7.2f}  {rel:15.1f}  "
+              f"{sigma_along(np.asarray(lc.covariance)[:2, :2], u):11.2f}  "
+              f"{sigma_along(info.covariance[:2, :2], u):12.2f}  {info.effective_slopes[0]:13.4f}"
+              + ("" if e <= 2.0 and math.degrees(abs(d[5])) <= 2.0 else "  (outside 2 m / 2 deg)"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
