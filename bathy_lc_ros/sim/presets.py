@@ -52,7 +52,7 @@ regional slope included. Seeds 0 / 1 / 2:
 ``glacial`` - a glacial shelf unlike the default mix: subdued mega-scale glacial lineations (1.5 m RMS, 120 m
     apart, 20x longer than wide along 60 deg, so every submap is weakly constrained along the flow, which the
     revisit line at 55 deg follows) + sparse ploughmarks (2 per km^2, 2 m deep) + a weak fractal, 500 m deep,
-    0.3 deg slope; detrended relief std ~1.4 m in a 100 m radius (demo ~2.6 m, low_relief ~0.3 m). Demo survey
+    0.3 deg slope; detrended relief std ~1.5 m in a 100 m radius (demo ~2.8 m, low_relief ~0.3 m). Demo survey
     and MBES; 2.5x the demo's DR drift: revisit 24 m off (median, max 71 m) on seed 0.
 ``noisy_mbes`` - a mis-specified sensor: ``low_relief`` with twice the MBES range noise (0.10 m + 0.2 % of range,
     times the incidence gain: ~0.4-0.8 m at the outer beams at 130 m depth, older or poorly calibrated multibeams).
@@ -101,6 +101,15 @@ PRESETS: dict[str, SimConfig] = {
 
 # Hard seabeds, demo-size. The demo's survey, MBES and DR (shared, so that they stay equal to the demo's).
 _DEMO = PRESETS["demo"]
+
+
+def _scaled_drift(dr: DrConfig, k: float) -> DrConfig:
+    """``dr`` with its heading bias, heading random walk, DVL scale error and velocity bias times ``k``."""
+    return dataclasses.replace(dr, heading_bias_deg=k * dr.heading_bias_deg,
+                               heading_rw_deg_per_sqrt_h=k * dr.heading_rw_deg_per_sqrt_h,
+                               velocity_scale_error=k * dr.velocity_scale_error,
+                               velocity_bias_mps=tuple(k * v for v in dr.velocity_bias_mps))
+
 _SHALLOW_SURVEY = dataclasses.replace(_DEMO.survey, altitude_m=45.0)  # 100-200 m deep shelf seas
 _SHALLOW_MBES = dataclasses.replace(_DEMO.mbes, ping_decimation=3)  # ping rate ~1.5x the demo's at 45 m
 PRESETS.update({
@@ -136,10 +145,7 @@ PRESETS.update({
     "weak_nav": SimConfig(
         name="weak_nav",
         survey=_DEMO.survey, mbes=_DEMO.mbes,
-        dr=dataclasses.replace(_DEMO.dr, heading_bias_deg=5 * _DEMO.dr.heading_bias_deg,
-                               heading_rw_deg_per_sqrt_h=5 * _DEMO.dr.heading_rw_deg_per_sqrt_h,
-                               velocity_scale_error=5 * _DEMO.dr.velocity_scale_error,
-                               velocity_bias_mps=tuple(5 * v for v in _DEMO.dr.velocity_bias_mps)),
+        dr=_scaled_drift(_DEMO.dr, 5.0),
     ),
     "misnav": SimConfig(
         name="misnav",
@@ -158,10 +164,7 @@ PRESETS["glacial"] = SimConfig(
                           lineation_wavelength_m=120.0, lineation_aspect=20.0, ploughmark_density_per_km2=2.0,
                           ploughmark_depth_m=2.0, ploughmark_berm_m=0.7),
     survey=_DEMO.survey, mbes=_DEMO.mbes,
-    dr=dataclasses.replace(_DEMO.dr, heading_bias_deg=2.5 * _DEMO.dr.heading_bias_deg,
-                           heading_rw_deg_per_sqrt_h=2.5 * _DEMO.dr.heading_rw_deg_per_sqrt_h,
-                           velocity_scale_error=2.5 * _DEMO.dr.velocity_scale_error,
-                           velocity_bias_mps=tuple(2.5 * v for v in _DEMO.dr.velocity_bias_mps)),
+    dr=_scaled_drift(_DEMO.dr, 2.5),
 )
 
 
