@@ -28,8 +28,8 @@ from .verify import PairVerifier
 
 STAGES = ("embed", "candidates", "matching", "coarse", "gicp", "refine", "verification", "total")
 REJECT_REASONS = ("too_few_matches", "not_best", "ransac_failed", "implausible_coarse", "gicp_not_converged",
-                  "dr_implausible", "too_few_overlap_cells", "no_improvement", "degenerate", "ambiguous",
-                  "low_pair_score")
+                  "dr_implausible", "too_few_overlap_cells", "no_improvement", "degenerate", "unresolved",
+                  "ambiguous", "low_pair_score")
 
 
 @dataclass

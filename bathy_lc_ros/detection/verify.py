@@ -7,6 +7,7 @@ The accepted pose is the best-fitting one (point-to-plane fit cost, verification
 and pass the DR-uncertainty gate; it must then
 1. fit better than DR does (``no_improvement``) over enough overlap (``too_few_overlap_cells``);
 2. constrain at least one horizontal direction (``degenerate``); weak directions get an inflated covariance;
+   and fit worse beyond chance when moved a few metres along its weakest one (``unresolved``);
 3. have no distinct alternative that fits nearly as well, i.e. within ``ambiguity_cost_ratio`` and not worse beyond
    chance (``ambiguity_min_z``) (``ambiguous``): the other hypotheses, plus GICP from
    the minima of the terrain-correlation landscape (periodic seabed: one wavelength away; along a crest); a
@@ -32,6 +33,7 @@ from ..verification.fit import FitScore, fit_difference, fit_score
 from ..verification.information import ConstraintInformation, constraint_information, model_error_covariance
 from ..verification.landscape import correlation_search, local_minima, shift_landscape
 from ..verification.refine import refine_with_distortion, undistort
+from ..verification.resolution import shift_resolution, weakest_horizontal_direction
 from ..verification.surface import Surface, build_surface
 from .consistency import pair_consistency
 from .registration import GicpPair, PreparedClouds, Registration, ransac_hypotheses, rotation_angle_deg, svd_align
@@ -288,6 +290,8 @@ class PairVerifier:
             return Verdict("too_few_overlap_cells", None, best, hyps, None)
         if self.degenerate(info):
             return Verdict("degenerate", None, best, hyps, info, before.rms, best.fit.rms)
+        if self.unresolved(surf_pub, Pfit_pub, T_pub, info):
+            return Verdict("unresolved", None, best, hyps, info, before.rms, best.fit.rms)
         if v.ambiguity:
             rival, land_ratio = self._rival(best, hyps, info, T_prior, C_dr, Ps, Pt, Pfit, surface)
             if self.ambiguous(info, rival, land_ratio, strict=searched):
@@ -322,6 +326,18 @@ class PairVerifier:
                                       floor_rot_deg=rc.cov_floor_rot_deg, model_error=model_error or self.model_error,
                                       distortion_sigmas=distortion_sigmas, cluster_m=v.cluster_m,
                                       info_k=v.information_normals_k)
+
+    def unresolved(self, surface: Surface, Pfit: np.ndarray, T_target_source: np.ndarray,
+                   info: ConstraintInformation) -> bool:
+        """The pose, moved along its weakest horizontal direction by each of ``resolution_shifts_m`` both ways, never
+        fits worse beyond chance (``resolution_min_z``; verification/resolution.py); False with the test off."""
+        v = self.cfg.verification
+        if v.resolution_min_z <= 0 or info.data_covariance is None:
+            return False
+        res = shift_resolution(surface, Pfit, T_target_source, weakest_horizontal_direction(info.data_covariance),
+                               sorted(v.resolution_shifts_m), v.resolution_min_z, v.fit_tau_m, v.fit_max_dist_m,
+                               v.cluster_m)
+        return not math.isfinite(res.resolved_m)
 
     def degenerate(self, info: ConstraintInformation) -> bool:
         """Too weak to publish: a horizontal sigma above max_horizontal_sigma_m or a yaw sigma above

@@ -2,8 +2,9 @@
 
 A pair is *registrable* when, at its true relative pose, the verifier's own covariance (point-to-plane information
 of the overlap, verification/information.py) passes its degeneracy test (``max_horizontal_sigma_m``,
-``max_yaw_sigma_deg``) and the landscape part of its ambiguity test (no distinct, DR-plausible shift of the source
-fits about as well: ``PairVerifier.ambiguity_at``): whatever the front-end, the network or the GICP start, the
+``max_yaw_sigma_deg``), resolves along its weakest direction (``PairVerifier.unresolved``) and passes the
+landscape part of its ambiguity test (no distinct, DR-plausible shift of the source fits about as well:
+``PairVerifier.ambiguity_at``): whatever the front-end, the network or the GICP start, the
 verifier publishes no closure the seabed does not pin down. A source submap is registrable when one of its truly
 overlapping targets is. On a featureless plain, along a single straight trench or on sand waves with DR worse
 than their spacing many overlaps are not: the families report shows recall next to this ceiling.
@@ -53,11 +54,14 @@ def registrable_sources(submaps: list[Submap], gt: GroundTruth, overlap: dict[tu
             if tid not in surfaces:
                 surfaces[tid] = build_surface(np.asarray(t.points, dtype=float))
             T_target_source = gt.relative(t.stamp_ns, s.stamp_ns)
-            info = verifier.information(surfaces[tid], np.asarray(s.points, dtype=float)[::2], T_target_source)
+            Pfit = np.asarray(s.points, dtype=float)[::2]
+            info = verifier.information(surfaces[tid], Pfit, T_target_source)
             if info is None:
                 continue
             best = min(best, float(info.horizontal_sigmas_m[1]))
-            if not verifier.degenerate(info) and not verifier.ambiguity_at(
+            if verifier.degenerate(info):
+                continue
+            if not verifier.unresolved(surfaces[tid], Pfit, T_target_source, info) and not verifier.ambiguity_at(
                     s, t, T_target_source, info, track.relative_covariance(tid, sid), surfaces[tid]):
                 out.append(sid)
                 break

@@ -59,16 +59,30 @@ def fit_difference(surface: Surface, source_points: np.ndarray, T_a: np.ndarray,
     cost of every pose is mostly sensor noise, so a ratio of costs says little; this says whether b is worse
     beyond chance."""
     P = np.asarray(source_points, dtype=float)
-    ra = point_to_plane(surface, transform_points(np.asarray(T_a, dtype=float), P), max_dist)
-    rb = point_to_plane(surface, transform_points(np.asarray(T_b, dtype=float), P), max_dist)
-    ea, eb = np.full(len(P), np.nan), np.full(len(P), np.nan)
-    ea[ra.matched] = np.minimum(ra.r ** 2, tau * tau)
-    eb[rb.matched] = np.minimum(rb.r ** 2, tau * tau)
-    both = ra.matched & rb.matched
+    return paired_difference(truncated_squares(surface, P, T_a, tau, max_dist),
+                             truncated_squares(surface, P, T_b, tau, max_dist), P, cluster_m)
+
+
+def truncated_squares(surface: Surface, source_points: np.ndarray, T_target_source: np.ndarray, tau: float = 1.0,
+                      max_dist: float = 3.0) -> np.ndarray:
+    """(N,) min(r^2, tau^2) per source point at ``T_target_source``, nan where it has no target point within
+    ``max_dist``: one side of :func:`fit_difference`, reusable against several poses."""
+    P = np.asarray(source_points, dtype=float)
+    res = point_to_plane(surface, transform_points(np.asarray(T_target_source, dtype=float), P), max_dist)
+    e = np.full(len(P), np.nan)
+    e[res.matched] = np.minimum(res.r ** 2, tau * tau)
+    return e
+
+
+def paired_difference(e_a: np.ndarray, e_b: np.ndarray, source_points: np.ndarray,
+                      cluster_m: float = 10.0) -> FitDifference:
+    """:func:`fit_difference` from the two poses' :func:`truncated_squares` (N,) of the same source points."""
+    P = np.asarray(source_points, dtype=float)
+    both = np.isfinite(e_a) & np.isfinite(e_b)
     n = int(both.sum())
     if n < 2:
         return FitDifference(float("nan"), float("nan"), n)
-    d = eb[both] - ea[both]
+    d = e_b[both] - e_a[both]
     mean = float(d.mean())
     if cluster_m > 0:
         _, cell = np.unique(np.floor(P[both, :2] / cluster_m).astype(np.int64), axis=0, return_inverse=True)
