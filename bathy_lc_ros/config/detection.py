@@ -264,15 +264,17 @@ class VerificationConfig:
                                         "sand waves seeds 1-2): the two weak closures half a crest spacing off "
                                         "(9 m, 12 m) had ratios 1.22 / 1.54; low-relief ones mostly > 2")
     max_yaw_sigma_deg: float = param(1.5, min=0.01, help="degenerate: the published yaw is less certain than this")
-    resolution_min_z: float = param(3.0, min=0.0, help="unresolved: moved along its weakest horizontal direction "
-                                    "by each of resolution_shifts_m, both ways, the pose must fit worse by this many "
-                                    "standard errors at one of them (verification/resolution.py; the local "
-                                    "curvature can be that of a noise dimple in a flat valley: glacial lineations, "
-                                    "sand-wave crests). Measured (SIMULATION, glacial seeds 0-2, the kept closures "
-                                    "before): the truth fitted within 2.5 standard errors of every wrong pose; 0 = off")
+    resolution_min_z: float = param(3.0, min=0.0, help="unresolved: moved level along its weakest horizontal "
+                                    "direction by each of resolution_shifts_m, both ways, the pose never fits worse "
+                                    "by this many standard errors, while across it it does (verification/"
+                                    "resolution.py): a valley, where the local curvature is that of a noise dimple "
+                                    "(glacial lineations, sand-wave crests). Measured (SIMULATION, glacial seeds "
+                                    "0-2, the 70 kept closures before, level shifts): 12 of the 13 outside 2 m / 2 "
+                                    "deg lay in such a valley, 17 of the 57 correct ones too; 0 = off")
     resolution_shifts_m: tuple[float, ...] = param(factory=lambda: (1.0, 2.0, 3.0, 4.0, 6.0), min=0.01,
                                                    help="shifts tried by that test (m); not resolved within the "
-                                                   "largest, the closure cannot be trusted to metres and is rejected")
+                                                   "largest, the closure cannot be trusted to metres along the valley "
+                                                   "and is rejected")
     distortion_length_m: float = param(100.0, min=0.0, help="model error of a rigid fit: DR drift over this "
                                        "length distorts each submap (about the submap radius)")
     distortion_factor: float = param(0.5, min=0.0, help="model error: sigma_trans = factor x drift.horizontal_"

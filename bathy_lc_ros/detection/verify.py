@@ -290,7 +290,7 @@ class PairVerifier:
             return Verdict("too_few_overlap_cells", None, best, hyps, None)
         if self.degenerate(info):
             return Verdict("degenerate", None, best, hyps, info, before.rms, best.fit.rms)
-        if self.unresolved(surf_pub, Pfit_pub, T_pub, info):
+        if self.unresolved(t, surf_pub, Pfit_pub, T_pub, info):
             return Verdict("unresolved", None, best, hyps, info, before.rms, best.fit.rms)
         if v.ambiguity:
             rival, land_ratio = self._rival(best, hyps, info, T_prior, C_dr, Ps, Pt, Pfit, surface)
@@ -327,17 +327,23 @@ class PairVerifier:
                                       distortion_sigmas=distortion_sigmas, cluster_m=v.cluster_m,
                                       info_k=v.information_normals_k)
 
-    def unresolved(self, surface: Surface, Pfit: np.ndarray, T_target_source: np.ndarray,
+    def unresolved(self, t: Submap | None, surface: Surface, Pfit: np.ndarray, T_target_source: np.ndarray,
                    info: ConstraintInformation) -> bool:
-        """The pose, moved along its weakest horizontal direction by each of ``resolution_shifts_m`` both ways, never
-        fits worse beyond chance (``resolution_min_z``; verification/resolution.py); False with the test off."""
+        """A valley: moved level along its weakest horizontal direction by each of ``resolution_shifts_m`` both ways,
+        the pose never fits worse beyond chance (``resolution_min_z``), while across it it does
+        (verification/resolution.py). Lineations or crests that pin one direction can then carry the other metres
+        off; a plateau (neither resolved: flat, noisy seabed) is the weak-relief covariance's case. False with the
+        test off. ``t``: the target submap (its frame's tilt)."""
         v = self.cfg.verification
         if v.resolution_min_z <= 0 or info.data_covariance is None:
             return False
-        res = shift_resolution(surface, Pfit, T_target_source, weakest_horizontal_direction(info.data_covariance),
-                               sorted(v.resolution_shifts_m), v.resolution_min_z, v.fit_tau_m, v.fit_max_dist_m,
-                               v.cluster_m)
-        return not math.isfinite(res.resolved_m)
+        up = None if t is None else np.asarray(t.T_odom_submap, dtype=float)[2, :3]
+        u = weakest_horizontal_direction(info.data_covariance)
+        args = (v.resolution_shifts_m, v.resolution_min_z, v.fit_tau_m, v.fit_max_dist_m, v.cluster_m, up)
+        if math.isfinite(shift_resolution(surface, Pfit, T_target_source, u, *args).resolved_m):
+            return False
+        return math.isfinite(shift_resolution(surface, Pfit, T_target_source, np.array([-u[1], u[0]]),
+                                              *args).resolved_m)
 
     def degenerate(self, info: ConstraintInformation) -> bool:
         """Too weak to publish: a horizontal sigma above max_horizontal_sigma_m or a yaw sigma above

@@ -61,7 +61,7 @@ def registrable_sources(submaps: list[Submap], gt: GroundTruth, overlap: dict[tu
             best = min(best, float(info.horizontal_sigmas_m[1]))
             if verifier.degenerate(info):
                 continue
-            if not verifier.unresolved(surfaces[tid], Pfit, T_target_source, info) and not verifier.ambiguity_at(
+            if not verifier.unresolved(t, surfaces[tid], Pfit, T_target_source, info) and not verifier.ambiguity_at(
                     s, t, T_target_source, info, track.relative_covariance(tid, sid), surfaces[tid]):
                 out.append(sid)
                 break
