@@ -6,7 +6,9 @@ Runs ours (evaluation/families.py's simulation, the evaluation config) and print
 its error to the truth (horizontal m, yaw deg), the error's direction against ``--axis-deg`` (ENU yaw of the seabed's
 weak axis: lineations' ice flow, sand-wave crests, a trench; -90..90, 0 = along it), the published sigma along
 the error, the data-only sigma along it (point-to-plane information at the published pose, no model error, no
-scaling) and the weakest effective slope (verification/information.py). SIMULATION.
+scaling), the weakest effective slope (verification/information.py) and the distances at which level shifts along
+and across the weakest direction fit worse beyond chance (verification/resolution.py; inf: not within the largest shift).
+SIMULATION. ``--config`` with ``verification.resolution_min_z: 0`` shows the closures that test rejects.
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ from bathy_lc_ros.evaluation.families import simulate_one
 from bathy_lc_ros.evaluation.protocol_online import run_online_protocol
 from bathy_lc_ros.geometry import se3_delta
 from bathy_lc_ros.verification.information import constraint_information
+from bathy_lc_ros.verification.resolution import shift_resolution, weakest_horizontal_direction
 from bathy_lc_ros.verification.surface import build_surface
 
 
@@ -44,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
         r = run_online_protocol(sim[0], cfg, None, False, method="ours")
     by_id = {s.id: s for s in r.pipeline.submaps}
     print(f"{a.preset} seed {a.seed} (SIMULATION): {len(r.pipeline.closures)} kept closures; axis {a.axis_deg:.0f} deg")
-    print("source target  err_m  yaw_deg  dir_vs_axis_deg  sigma_pub_m  sigma_data_m  weakest_slope")
+    print("source target  err_m  yaw_deg  dir_vs_axis_deg  sigma_pub_m  sigma_data_m  weakest_slope  along_m  across_m")
     for lc in r.pipeline.closures:
         s, t = by_id[lc.source_id], by_id[lc.target_id]
         T_true = r.gt.relative(t.stamp_ns, s.stamp_ns)
@@ -53,12 +56,18 @@ def main(argv: list[str] | None = None) -> int:
         u = d[:2] / max(e, 1e-9)
         yaw_w = math.atan2(s.T_odom_submap[1, 0], s.T_odom_submap[0, 0])  # source frame -> world (DR heading)
         rel = (math.degrees(math.atan2(u[1], u[0]) + yaw_w) - a.axis_deg + 90.0) % 180.0 - 90.0
-        info = constraint_information(build_surface(np.asarray(t.points, dtype=float)),
-                                      np.asarray(s.points, dtype=float)[::2], lc.T_target_source,
-                                      max_dist=v.fit_max_dist_m, tau=v.fit_tau_m, min_effective_slope=0.0)
+        surface, Pfit = build_surface(np.asarray(t.points, dtype=float)), np.asarray(s.points, dtype=float)[::2]
+        info = constraint_information(surface, Pfit, lc.T_target_source, max_dist=v.fit_max_dist_m, tau=v.fit_tau_m,
+                                      min_effective_slope=0.0)
+        w = weakest_horizontal_direction(info.data_covariance)
+        res = [shift_resolution(surface, Pfit, lc.T_target_source, dirn, v.resolution_shifts_m,
+                                v.resolution_min_z or 3.0, v.fit_tau_m, v.fit_max_dist_m, v.cluster_m,
+                                np.asarray(t.T_odom_submap)[2, :3]).resolved_m
+               for dirn in (w, np.array([-w[1], w[0]]))]
         print(f"{lc.source_id:6d} {lc.target_id:6d}  {e:5.2f}  {math.degrees(abs(d[5])):7.2f}  {rel:15.1f}  "
               f"{sigma_along(np.asarray(lc.covariance)[:2, :2], u):11.2f}  "
-              f"{sigma_along(info.covariance[:2, :2], u):12.2f}  {info.effective_slopes[0]:13.4f}"
+              f"{sigma_along(info.covariance[:2, :2], u):12.2f}  {info.effective_slopes[0]:13.4f}  {res[0]:7.1f}  "
+              f"{res[1]:8.1f}"
               + ("" if e <= 2.0 and math.degrees(abs(d[5])) <= 2.0 else "  (outside 2 m / 2 deg)"))
     return 0
 

@@ -63,3 +63,21 @@ def test_verifier_rejects_a_closure_metres_along_the_lineations_as_unresolved():
     assert np.sqrt(np.linalg.eigvalsh(off.closure.covariance[:2, :2]))[1] < 2.5
     on = verify(s, t, None, 10.0, ambiguity=False)
     assert on.status == "unresolved", on.status
+
+
+def test_shifts_are_level_in_a_tilted_submap_frame():
+    """Submap frames carry the vehicle's roll: a shift in the frame's own x-y plane also moves the source up or
+    down, and the depth offset alone "resolves" it. Moved level (perpendicular to the world's up in the target
+    frame), the lineations' axis stays unresolved."""
+    rng = np.random.default_rng(5)
+    T_world_target = geo.make_T(geo.rpy_to_R(np.radians(4.0), 0.0, 0.2), [0.0, 0.0, -30.0])
+    T_world_source = geo.make_T(geo.rpy_to_R(np.radians(-3.0), 0.0, 1.1), [40.0, 15.0, -30.0])
+    Pt, Ps = cloud(LINEATIONS, rng, T_world_target, noise=0.2), cloud(LINEATIONS, rng, T_world_source, noise=0.2)
+    T_true = geo.inv(T_world_target) @ T_world_source
+    S, Pfit = build_surface(Pt), Ps[::2]
+    # the axis (world y) as a source-frame horizontal direction
+    u = (T_world_source[:3, :3].T @ np.array([0.0, 1.0, 0.0]))[:2]
+    level = shift_resolution(S, Pfit, T_true, u, up_target=T_world_target[2, :3])
+    tilted = shift_resolution(S, Pfit, T_true, u)
+    assert abs(level.direction @ T_world_target[2, :3]) < 1e-12 and math.isinf(level.resolved_m), level
+    assert tilted.resolved_m <= 4.0, tilted

@@ -42,7 +42,8 @@ class ConstraintInformation(NamedTuple):
     weak_directions: np.ndarray  # (6, k) unit eigenvectors (scaled, about the overlap centroid: metres, rad x L)
     lever_arm_m: float  # RMS horizontal radius of the overlap about its centroid, used to scale rotations
     horizontal_sigmas_m: np.ndarray  # (2,) ascending: sqrt of the eigenvalues of the (inflated) x-y block
-    data_covariance: np.ndarray | None = None  # (6, 6) the data's part alone: no model error, floor or inflation
+    data_covariance: np.ndarray | None = None  # (6, 6) rigid pose, the data alone: independent residuals, no
+    # distortion estimated, no model error, floor, scaling or inflation (its weakest direction is the seabed's)
 
 
 class ResidualTerms(NamedTuple):
@@ -227,5 +228,6 @@ def constraint_information(surface: Surface, source_points: np.ndarray, T_target
     cov = 0.5 * (cov + cov.T)
     info = np.linalg.inv(0.5 * (cov_data + cov_data.T) + extra)
     hxy = np.sqrt(np.maximum(np.linalg.eigvalsh(cov[:2, :2]), 0.0))
+    rigid = np.linalg.inv(0.5 * (JtJ[:6, :6] + JtJ[:6, :6].T)) * sigma2
     return ConstraintInformation(cov, 0.5 * (info + info.T), math.sqrt(sigma2), n, slopes, V[:, weak], L, hxy,
-                                 0.5 * (cov_data + cov_data.T))
+                                 0.5 * (rigid + rigid.T))
