@@ -58,10 +58,10 @@ def test_verifier_rejects_a_closure_metres_along_the_lineations_as_unresolved():
     T_dr_error = geo.make_T(geo.rot_z(math.radians(0.3)), [1.0, -8.0, 0.0])
     t = Submap(0, 10**9, T_world_target, 0, 0, Pt.astype(np.float32), 0.0)
     s = Submap(1, 2 * 10**9, T_dr_error @ T_world_source, 0, 0, Ps.astype(np.float32), 3000.0)
-    off = verify(s, t, None, 10.0, ambiguity=False, resolution_min_z=0.0)
+    off = verify(s, t, None, 10.0, ambiguity=False)  # the default: the test off
     assert off.status == "closure" and geo.pose_error(off.closure.T_target_source, T_true)[0] > 5.0
     assert np.sqrt(np.linalg.eigvalsh(off.closure.covariance[:2, :2]))[1] < 2.5
-    on = verify(s, t, None, 10.0, ambiguity=False)
+    on = verify(s, t, None, 10.0, ambiguity=False, resolution_min_z=3.0)
     assert on.status == "unresolved", on.status
 
 

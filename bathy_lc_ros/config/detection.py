@@ -264,13 +264,15 @@ class VerificationConfig:
                                         "sand waves seeds 1-2): the two weak closures half a crest spacing off "
                                         "(9 m, 12 m) had ratios 1.22 / 1.54; low-relief ones mostly > 2")
     max_yaw_sigma_deg: float = param(1.5, min=0.01, help="degenerate: the published yaw is less certain than this")
-    resolution_min_z: float = param(3.0, min=0.0, help="unresolved: moved level along its weakest horizontal "
+    resolution_min_z: float = param(0.0, min=0.0, help="> 0: unresolved: moved level along its weakest horizontal "
                                     "direction by each of resolution_shifts_m, both ways, the pose never fits worse "
-                                    "by this many standard errors, while across it it does (verification/"
-                                    "resolution.py): a valley, where the local curvature is that of a noise dimple "
-                                    "(glacial lineations, sand-wave crests). Measured (SIMULATION, glacial seeds "
-                                    "0-2, the 70 kept closures before, level shifts): 12 of the 13 outside 2 m / 2 "
-                                    "deg lay in such a valley, 17 of the 57 correct ones too; 0 = off")
+                                    "by this many standard errors (3 is the measured setting), while across it it "
+                                    "does (verification/resolution.py): a valley, where the local curvature is that "
+                                    "of a noise dimple (glacial lineations, sand-wave crests). Off by default: "
+                                    "precision for recall and map. Measured (SIMULATION, glacial seeds 0-2, ours, "
+                                    "at 3): kept 70 -> 53, within 2 m / 2 deg 57 -> 49 (precision 0.81 -> 0.92), "
+                                    "recall 0.81 / 0.44 / 0.53 -> 0.78 / 0.28 / 0.47, ATE 9.95 / 7.04 / 2.97 -> "
+                                    "11.93 / 18.69 / 5.54 m: the closures it rejects pin the cross-axis drift")
     resolution_shifts_m: tuple[float, ...] = param(factory=lambda: (1.0, 2.0, 3.0, 4.0, 6.0), min=0.01,
                                                    help="shifts tried by that test (m); not resolved within the "
                                                    "largest, the closure cannot be trusted to metres along the valley "
