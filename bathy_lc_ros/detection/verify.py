@@ -7,7 +7,8 @@ The accepted pose is the best-fitting one (point-to-plane fit cost, verification
 and pass the DR-uncertainty gate; it must then
 1. fit better than DR does (``no_improvement``) over enough overlap (``too_few_overlap_cells``);
 2. constrain at least one horizontal direction (``degenerate``); weak directions get an inflated covariance;
-   and fit worse beyond chance when moved a few metres along its weakest one (``unresolved``);
+   and, with ``resolution_min_z`` > 0, fit worse beyond chance when moved a few metres along its weakest one
+   (``unresolved``);
 3. have no distinct alternative that fits nearly as well, i.e. within ``ambiguity_cost_ratio`` and not worse beyond
    chance (``ambiguity_min_z``) (``ambiguous``): the other hypotheses, plus GICP from
    the minima of the terrain-correlation landscape (periodic seabed: one wavelength away; along a crest); a
