@@ -143,6 +143,13 @@
         weak_closure_sigma_m: 1.5
         weak_landscape_ratio: 2.0
         max_yaw_sigma_deg: 1.5
+        resolution_min_z: 0.0
+        resolution_shifts_m:
+        - 1.0
+        - 2.0
+        - 3.0
+        - 4.0
+        - 6.0
         distortion_length_m: 100.0
         distortion_factor: 0.5
         distortion_refine: true
