@@ -272,7 +272,7 @@ class VerificationConfig:
                                     "precision for recall and map. Measured (SIMULATION, glacial seeds 0-2, ours, "
                                     "at 3): kept 70 -> 53, within 2 m / 2 deg 57 -> 49 (precision 0.81 -> 0.92), "
                                     "recall 0.81 / 0.44 / 0.53 -> 0.78 / 0.28 / 0.47, ATE 9.95 / 7.04 / 2.97 -> "
-                                    "11.93 / 18.69 / 5.54 m: the closures it rejects pin the cross-axis drift")
+                                    "11.93 / 18.69 / 5.54 m: the map is better with the closures it rejects")
     resolution_shifts_m: tuple[float, ...] = param(factory=lambda: (1.0, 2.0, 3.0, 4.0, 6.0), min=0.01,
                                                    help="shifts tried by that test (m); not resolved within the "
                                                    "largest, the closure cannot be trusted to metres along the valley "
