@@ -7,8 +7,8 @@ its error to the truth (horizontal m, yaw deg), the error's direction against ``
 weak axis: lineations' ice flow, sand-wave crests, a trench; -90..90, 0 = along it), the published sigma along
 the error, the data-only sigma along it (point-to-plane information at the published pose, no model error, no
 scaling), the weakest effective slope (verification/information.py) and the distances at which level shifts along
-and across the weakest direction fit worse beyond chance (verification/resolution.py; inf: not within the largest shift).
-SIMULATION. ``--config`` with ``verification.resolution_min_z: 0`` shows the closures that test rejects.
+and across the weakest direction fit worse beyond chance (verification/resolution.py; inf: not within the largest
+shift: along inf, across finite is a valley, what ``verification.resolution_min_z: 3`` would reject). SIMULATION.
 """
 from __future__ import annotations
 

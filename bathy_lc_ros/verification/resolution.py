@@ -4,13 +4,14 @@ information.
 The information (verification/information.py) is the curvature of the fit at its minimum. On seabed that varies
 little along one direction (mega-scale glacial lineations, sand-wave crests) the fit is a long, flat valley with
 small, noise-made dimples in it: the curvature of the dimple says 0.1-0.2 m while poses metres along the valley fit
-as well within chance (measured on the `glacial` preset: every wrong closure lay along the lineations, 2.3-9.3 m
-off, and the truth fitted within 2.5 standard errors of the published pose). So the pose is moved along that
+as well within chance (measured on the `glacial` preset, seed 1: the five wrong closures lay along the lineations,
+2.3-9.3 m off, and the truth fitted within 2.5 standard errors of each published pose). So the pose is moved along that
 direction by growing shifts, both ways, and the point-to-plane fit compared point by point
 (verification/fit.py ``paired_difference``, its z about standard normal when both fit alike): the *resolved*
 distance is the first shift at which both ways fit worse beyond chance. The truth fits within chance of the best
 pose, so it lies within that distance; not resolved within the largest shift, the registration cannot be trusted to
-metres along that direction.
+metres along that direction. The verifier's use of it (``unresolved``) is off by default: the map was better
+with those closures than without them (docs/verification.md, check 5).
 """
 from __future__ import annotations
 
