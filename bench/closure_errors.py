@@ -8,7 +8,8 @@ weak axis: lineations' ice flow, sand-wave crests, a trench; -90..90, 0 = along 
 the error, the data-only sigma along it (point-to-plane information at the published pose, no model error, no
 scaling), the weakest effective slope (verification/information.py) and the distances at which level shifts along
 and across the weakest direction fit worse beyond chance (verification/resolution.py; inf: not within the largest
-shift: along inf, across finite is a valley, what ``verification.resolution_min_z: 3`` would reject). SIMULATION.
+shift: along inf, across finite is a valley, the case ``verification.resolution_min_z: 3`` rejects; the verifier
+tests the clouds undistorted by its refinement, this the recorded ones). SIMULATION.
 """
 from __future__ import annotations
 

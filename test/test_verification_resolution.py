@@ -6,8 +6,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from bathy_lc_ros import geometry as geo
+from bathy_lc_ros.config.base import ConfigError, from_dict
+from bathy_lc_ros.config.detection import DetectionConfig
 from bathy_lc_ros.types import Submap
 from bathy_lc_ros.verification.information import constraint_information
 from bathy_lc_ros.verification.resolution import shift_resolution, weakest_horizontal_direction
@@ -81,3 +84,9 @@ def test_shifts_are_level_in_a_tilted_submap_frame():
     tilted = shift_resolution(S, Pfit, T_true, u)
     assert abs(level.direction @ T_world_target[2, :3]) < 1e-12 and math.isinf(level.resolved_m), level
     assert tilted.resolved_m <= 4.0, tilted
+
+
+def test_an_empty_shift_list_with_the_test_on_is_a_config_error_naming_the_key():
+    with pytest.raises(ConfigError, match=r"verification\.resolution_shifts_m: empty"):
+        from_dict(DetectionConfig, {"verification": {"resolution_min_z": 3.0, "resolution_shifts_m": []}})
+    assert from_dict(DetectionConfig, {"verification": {"resolution_shifts_m": []}}).verification.resolution_min_z == 0

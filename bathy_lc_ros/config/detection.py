@@ -315,6 +315,10 @@ class VerificationConfig:
     covariance_scale: float = param(1.0, min=1.0, help="multiplies the point-to-plane covariance (calibrated by "
                                     "NEES against ground truth on simulated missions)")
 
+    def check(self) -> None:
+        if self.resolution_min_z > 0 and not self.resolution_shifts_m:
+            raise ConfigError("resolution_shifts_m: empty, but resolution_min_z > 0 needs at least one shift")
+
 
 @dataclass(frozen=True)
 class DetectionConfig:
