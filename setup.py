@@ -8,7 +8,7 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*", "bench", "bench.*"]),
-    package_data={package_name: ["data/*.safetensors", "data/*.json", "data/*.md", "data/*.png", "data/*.npz"]},
+    package_data={package_name: ["data/*.safetensors", "data/*.json", "data/*.md", "data/*.png", "data/*.npz", "data/dem/*.npz", "data/dem/*.md"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),

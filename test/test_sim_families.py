@@ -17,7 +17,7 @@ from bathy_lc_ros.sim.terrain import generate_terrain
 from bathy_lc_ros.sim.terrain_features import axis_crosses_rectangle
 
 DEPTH = 150.0
-NEW_PRESETS = ("sandwaves", "flat", "trench", "weak_nav", "low_relief", "noisy_mbes", "misnav", "glacial")
+NEW_PRESETS = ("sandwaves", "flat", "trench", "weak_nav", "low_relief", "noisy_mbes", "misnav", "glacial", "real_dem")
 
 
 def _terrain(families, size=(800.0, 600.0), seed=0, res=1.0, **kw):

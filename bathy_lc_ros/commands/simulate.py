@@ -48,6 +48,29 @@ def with_repeat(cfg, args: argparse.Namespace):
     return cfg
 
 
+def with_dem(cfg, path: str | None, cell_m: float | None):
+    """``--dem`` / ``--dem-cell-m``: the DEM file and spacing; the seabed is the DEM alone (no regional slope)
+    unless the terrain mix already has ``dem``; a DEM below sea level sets the mean depth to its own."""
+    import numpy as np
+
+    from ..sim.presets import apply_overrides
+    from ..sim.terrain_dem import load_dem
+
+    t: dict = {}
+    if path:
+        t["dem_path"] = str(path)
+    if cell_m:
+        t["dem_cell_m"] = float(cell_m)
+    if "dem" not in cfg.terrain.families:  # the DEM alone: its own slope, no regional one on top
+        t.update(families=["dem"], weights=[], regional_slope_deg=0.0)
+    if path:
+        h = load_dem(path).heights
+        mean = float(np.nanmean(h)) * (-1.0 if cfg.terrain.dem_depths else 1.0)
+        if mean < 0:  # bathymetry: survey it at its own depth
+            t["mean_depth_m"] = -mean
+    return apply_overrides(cfg, {"terrain": t})
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ..sim.presets import preset_names
 
@@ -59,6 +82,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="YAML overrides on top of the preset (same keys as the sidecar's 'config')")
     parser.add_argument("--terrain", default=None,
                         help="terrain mix, e.g. 'fractal,lineations' or 'fractal:1,ploughmarks:0.5' or 'plain'")
+    parser.add_argument("--dem", default=None, metavar="FILE",
+                        help="survey this gridded DEM (.asc ESRI ASCII grid, .npz, .npy; elevations, z up; "
+                             "terrain.dem_* keys for the rest): the seabed is the DEM alone unless --terrain mixes "
+                             "'dem' with others, at the DEM's own mean depth when it lies below sea level")
+    parser.add_argument("--dem-cell-m", type=float, default=None, metavar="M",
+                        help="the DEM's grid spacing, m (default: the file's own)")
     rep = parser.add_argument_group("repeat survey", "re-run an earlier mission's survey of the same seabed "
                                     "(same --preset and --config/--terrain, the earlier mission's seed)")
     for flag, (f, kw) in REPEAT_FLAGS.items():
@@ -81,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
         cfg = apply_overrides(cfg, read_yaml(args.config))
     if args.terrain:
         cfg = with_terrain(cfg, args.terrain)
+    if args.dem or args.dem_cell_m:
+        cfg = with_dem(cfg, args.dem, args.dem_cell_m)
     cfg = with_repeat(cfg, args)
     out = Path(args.output)
     staged = stage_mission_output(out, args.overwrite)  # checked and locked before the simulation starts

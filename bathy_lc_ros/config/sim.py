@@ -11,7 +11,7 @@ from dataclasses import dataclass, fields
 from .base import ConfigError, param
 
 TERRAIN_FAMILIES = ("fractal", "lineations", "ploughmarks", "sandwaves", "ridges", "boulders", "plain", "trench",
-                    "pipeline")
+                    "pipeline", "dem")
 
 
 @dataclass(frozen=True)
@@ -106,6 +106,17 @@ class TerrainConfig:
                                                   "correlation 30 m; clipped to 0..1).")
     pipeline_scour_m: float = param(0.0, min=0.0, max=5.0,
                                     help="Depth of the scour trough under and beside the pipe (~3 diameters wide), m.")
+    # a gridded elevation model from a file (sim/terrain_dem.py: .asc, .npz, .npy)
+    dem_path: str = param("", help="DEM file for the 'dem' family (.asc ESRI ASCII grid, .npz, .npy); empty = "
+                          "the shipped real sample (bathy_lc_ros/data/dem/README.md).")
+    dem_cell_m: float = param(0.0, min=0.0, max=10000.0, help="DEM grid spacing on the seabed, m; 0 = the file's "
+                              "own (.asc cellsize, .npz cell_m). A smaller value shrinks the DEM.")
+    dem_rms_m: float = param(0.0, min=0.0, max=1000.0, help="Scale the DEM's relief to this RMS over the terrain, "
+                             "m (0 = as in the file).")
+    dem_depths: bool = param(False, help="The DEM holds depths (positive down), not elevations.")
+    dem_rotation_deg: float = param(0.0, min=-360.0, max=360.0, help="Turn the DEM on the seabed (ENU yaw), deg.")
+    dem_window: str = param("centre", choices=("centre", "random"),
+                            help="Where the terrain lies on the DEM: its centre, or a window drawn from the seed.")
 
     def check(self) -> None:
         bad = [f for f in self.families if f not in TERRAIN_FAMILIES]

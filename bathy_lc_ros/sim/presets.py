@@ -157,6 +157,12 @@ PRESETS.update({
 _LOW = PRESETS["low_relief"]
 PRESETS["noisy_mbes"] = dataclasses.replace(_LOW, name="noisy_mbes", mbes=dataclasses.replace(
     _LOW.mbes, range_noise_m=2 * _LOW.mbes.range_noise_m, range_noise_frac=2 * _LOW.mbes.range_noise_frac))
+PRESETS["real_dem"] = SimConfig(
+    name="real_dem",
+    terrain=TerrainConfig(families=("dem", "plain"), weights=(1.0, 1.0), mean_depth_m=130.0, regional_slope_deg=0.1,
+                          dem_cell_m=6.2, dem_rms_m=0.6, dem_window="random"),
+    survey=_DEMO.survey, mbes=_DEMO.mbes, dr=_DEMO.dr,
+)
 PRESETS["glacial"] = SimConfig(
     name="glacial",
     terrain=TerrainConfig(families=("lineations", "ploughmarks", "fractal"), weights=(1.0, 1.0, 0.15),
@@ -183,6 +189,8 @@ DESCRIPTIONS: dict[str, str] = {
               "(0.3 deg) and a mis-modelled current turning once in 3 h (1 cm/s): no constant bias explains them",
     "glacial": "demo survey over a 500 m deep glacial shelf: subdued lineations (1.5 m, 120 m apart, elongated "
                "along 60 deg, near the revisit line's course) + sparse ploughmarks; 2.5x the demo's DR drift",
+    "real_dem": "demo survey over real relief: a USGS land DEM (ridge-and-valley) shrunk 12x to 6.2 m cells and "
+                "scaled to a 130 m deep low-relief shelf (0.6 m RMS) + decimetre micro-relief; window per seed",
     "noisy_mbes": "low_relief with twice the MBES range noise: a multibeam noisier than the verifier was measured at",
 }
 

@@ -15,7 +15,8 @@ World frame ENU, seabed z negative (depth = -z). Grid cell ``heights[j, i]`` sit
 - ``boulders``: hemispheroid boulders (lognormal sizes) clustered in fields;
 - ``plain``: a nearly flat featureless seabed with decimetre micro-relief (the hard case);
 - ``trench``, ``pipeline``: one straight trench/channel or pipeline across the whole grid
-  (:mod:`bathy_lc_ros.sim.terrain_features`): on a flat bed, degenerate along the axis.
+  (:mod:`bathy_lc_ros.sim.terrain_features`): on a flat bed, degenerate along the axis;
+- ``dem``: a gridded elevation model from a file, e.g. a real survey's (:mod:`bathy_lc_ros.sim.terrain_dem`).
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ from scipy import ndimage
 
 from ..config.sim import TerrainConfig
 from . import terrain_features as features
+from .terrain_dem import dem_heights
 
 
 @dataclass
@@ -416,6 +418,9 @@ def generate_terrain(cfg: TerrainConfig, extent: tuple[float, float, float, floa
                        rng.spawn(8)))
     # Families added later spawn after those: children 8, 9, ... (the first eight streams stay as they were).
     streams.update(zip(("trench", "pipeline"), rng.spawn(2)))
+    if weights.get("dem", 0.0) > 0:  # only then: a spawn more would change nothing, but stays out of the way
+        streams["dem"] = rng.spawn(1)[0]
+    dem_info = None
     h = np.zeros((ny, nx), dtype=np.float32)
     comp_std: dict[str, float] = {}
     boulder_h = None
@@ -451,6 +456,8 @@ def generate_terrain(cfg: TerrainConfig, extent: tuple[float, float, float, floa
             f = features.trench(ny, nx, res, cfg)
         elif fam == "pipeline":
             f = features.pipeline(ny, nx, res, cfg, r)
+        elif fam == "dem":
+            f, dem_info = dem_heights(cfg, ny, nx, res, r)
         else:  # pragma: no cover - validated by the config
             raise ValueError(fam)
         f *= np.float32(w)
@@ -474,6 +481,8 @@ def generate_terrain(cfg: TerrainConfig, extent: tuple[float, float, float, floa
     terrain.info = {"families": {k: float(v) for k, v in weights.items() if v > 0},
                     "family_std_m": comp_std, "grid_shape": [ny, nx], "resolution_m": res,
                     "extent_m": list(terrain.extent), **terrain.depth_stats()}
+    if dem_info is not None:
+        terrain.info["dem"] = dem_info
     axes = {fam: features.axis_info(fam, ny, nx, res, x0, y0, cfg) for fam in features.STRAIGHT_FAMILIES
             if weights.get(fam, 0.0) > 0}
     if axes:
