@@ -84,6 +84,9 @@ def randomized(cfg: SimConfig, seed: int, rc: RandomizationConfig | None = None)
               "min_depth_m": rc.min_depth_m, "min_altitude_m": max(5.0, 0.5 * altitude)}  # over a shoal: hold depth
     if rc.random_directions:
         survey["line_heading_deg"] = u((0.0, 360.0))
+    k = logu(rc.amplitude_scale)  # drawn last, so the draws above stay those of the missions before 'dem' existed
+    if cfg.terrain.dem_rms_m > 0:  # a DEM keeps its orientation: turned, it would need a larger grid
+        terrain["dem_rms_m"] = cfg.terrain.dem_rms_m * k
     return dataclasses.replace(
         cfg, name=f"{cfg.name}+rand{seed}",
         terrain=dataclasses.replace(cfg.terrain, **terrain),
