@@ -54,6 +54,9 @@ regional slope included. Seeds 0 / 1 / 2:
     revisit line at 55 deg follows) + sparse ploughmarks (2 per km^2, 2 m deep) + a weak fractal, 500 m deep,
     0.3 deg slope; detrended relief std ~1.5 m in a 100 m radius (demo ~2.8 m, low_relief ~0.3 m). Demo survey
     and MBES; 2.5x the demo's DR drift: revisit 24 m off (median, max 71 m) on seed 0.
+``real_dem`` - real relief: the shipped USGS land DEM (ridge-and-valley, ``data/dem/README.md``) shrunk 12x to
+    6.2 m cells, its relief scaled to 0.6 m RMS at 130 m depth (~2 m within a 200 m submap) + the plain's 0.15 m
+    micro-relief, a DEM window drawn per seed; demo survey, MBES and DR (results/real_dem).
 ``noisy_mbes`` - a mis-specified sensor: ``low_relief`` with twice the MBES range noise (0.10 m + 0.2 % of range,
     times the incidence gain: ~0.4-0.8 m at the outer beams at 130 m depth, older or poorly calibrated multibeams).
     Terrain, survey and DR as ``low_relief``. The verifier's slope and sigma thresholds were measured at the
