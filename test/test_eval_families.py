@@ -27,3 +27,21 @@ def test_unknown_method_is_a_clear_error(tmp_path, capsys):
         main(["--methods", "ours,nope", "--report", str(tmp_path / "r")])
     assert "--methods: nope: choose from ours, dr_gicp, pss" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_sim_config_reaches_every_mission_and_bad_keys_stop_before_any_work(tmp_path, capsys):
+    from bathy_lc_ros.evaluation.families import simulate_one
+    from bathy_lc_ros.sim.mission import load_sidecar
+
+    short = {"survey": {"num_lines": 2}}
+    _, base, _ = simulate_one("tiny", 0, tmp_path, short)
+    bag, worse, _ = simulate_one("tiny", 1, tmp_path, {**short, "dr": {"heading_bias_deg": 3.0}})
+    assert load_sidecar(bag)["config"]["dr"]["heading_bias_deg"] == 3.0
+    assert load_sidecar(bag)["config"]["survey"]["num_lines"] == 2
+    assert worse["dr_drift"]["max_position_error_m"] > 2 * base["dr_drift"]["max_position_error_m"]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("dr:\n  heading_bias: 3.0\n")
+    with pytest.raises(SystemExit):
+        main(["--presets", "tiny", "--sim-config", str(bad), "--report", str(tmp_path / "r")])
+    assert "heading_bias" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

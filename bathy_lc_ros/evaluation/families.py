@@ -24,13 +24,15 @@ COLUMNS = ("method", "seed", "submaps", "sources with overlap", "registrable", "
            "gross kept", "recall kept (of registrable)", "NEES mean / median", "ATE DR → corrected (m)", "worse than DR", "top rejections")
 
 
-def simulate_one(preset: str, seed: int, work: Path) -> tuple[Path, dict, float]:
-    """→ (bag, mission metadata (revisit, dr_drift), seconds)."""
+def simulate_one(preset: str, seed: int, work: Path, sim_overrides: dict | None = None
+                 ) -> tuple[Path, dict, float]:
+    """→ (bag, mission metadata (revisit, dr_drift), seconds); ``sim_overrides``: SimConfig keys on top of the
+    preset (``--sim-config``)."""
     from ..sim.mission import simulate_mission, write_mission_bag
-    from ..sim.presets import mission_preset
+    from ..sim.presets import apply_overrides, mission_preset
 
     t0 = time.perf_counter()
-    sc = mission_preset(preset, seed)
+    sc = apply_overrides(mission_preset(preset, seed), sim_overrides)
     mission = simulate_mission(sc, seed)
     bag = write_mission_bag(mission, work / f"{preset}_{seed}", figure=False)
     meta = {k: mission.metadata.get(k) for k in ("revisit", "dr_drift")}
@@ -142,13 +144,24 @@ def write_report(report: Path, runs: list[dict], cfg, meta: dict) -> None:
     (report / "results.md").write_text("\n".join(out) + "\n")
 
 
-def main(argv=None) -> int:
+def _commit() -> str:
+    """HEAD's short hash, with ``+dirty`` when tracked files differ from it."""
     import subprocess
 
-    from ..config.base import ConfigError
+    here = Path(__file__).parent
+    run = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True, cwd=here).stdout.strip()  # noqa: E731
+    head = run("rev-parse", "--short", "HEAD")
+    return head + ("+dirty" if head and run("status", "--porcelain", "--untracked-files=no") else "")
+
+
+def main(argv=None) -> int:
+    import yaml
+
+    from ..config.base import ConfigError, read_yaml
     from ..config.evaluation import ONLINE_METHODS, load_evaluation_config
     from ..io.bags import BagError
     from ..io.outputs import StagedOutput
+    from ..sim.presets import apply_overrides, mission_preset
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--presets", default="sandwaves,flat,trench,weak_nav", help="comma-separated presets; "
@@ -158,6 +171,8 @@ def main(argv=None) -> int:
     p.add_argument("--methods", default="ours", help="online methods, comma-separated (ours, dr_gicp, pss), each "
                    "on the same simulated missions")
     p.add_argument("--config", type=Path, help="EvaluationConfig YAML")
+    p.add_argument("--sim-config", type=Path, help="simulator YAML on top of every preset (the keys of `bathy-lc "
+                   "simulate --config`, e.g. a DR drift or a sonar), written beside the results")
     p.add_argument("--report", type=Path, required=True)
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--rewrite", action="store_true", help="re-render results.md from the report's results.json")
@@ -168,7 +183,14 @@ def main(argv=None) -> int:
             r["worse_than_dr"] = bool(r["ate_corrected_m"] > r["ate_dr_m"] + 1e-3)
         write_report(a.report, data["runs"], load_evaluation_config(a.config), data["meta"])
         return 0
-    cfg = load_evaluation_config(a.config)
+    try:
+        cfg = load_evaluation_config(a.config)
+        sim_overrides = read_yaml(a.sim_config) if a.sim_config else None
+        if sim_overrides is not None:
+            apply_overrides(mission_preset(a.presets.split(",")[0], 0), sim_overrides)  # bad keys: an error now
+    except ConfigError as e:
+        p.error(str(e))
+    commit = _commit()  # the code that runs, not the one checked out when it ends
     presets = [s for s in a.presets.split(",") if s]
     seeds = [int(s) for s in a.seeds.split(",") if s]
     methods = [m for m in a.methods.split(",") if m]
@@ -183,7 +205,7 @@ def main(argv=None) -> int:
             for preset in presets:
                 for seed in seeds:
                     try:
-                        sim = simulate_one(preset, seed, Path(tmp))
+                        sim = simulate_one(preset, seed, Path(tmp), sim_overrides)
                     except ConfigError as e:  # a drawn variant the simulator cannot fly: reported, not fatal
                         skipped.append({"preset": preset, "seed": seed, "reason": str(e)})
                         print(f"{preset} seed {seed}: not simulated: {e}", flush=True)
@@ -199,17 +221,18 @@ def main(argv=None) -> int:
                         print(f"{preset} seed {seed} {method}: kept {r['kept']} ({r['kept_correct']} correct, "
                               f"{r['gross_kept']} gross), ATE {r['ate_dr_m']:.2f} -> {r['ate_corrected_m']:.2f} m, "
                               f"{r['pipeline_s']:.0f} s", flush=True)
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).parent).stdout.strip()
         meta = {"command": "python -m bathy_lc_ros.evaluation.families --presets " + ",".join(presets)
                 + " --seeds " + ",".join(map(str, seeds))
                 + ("" if methods == ["ours"] else " --methods " + ",".join(methods))
                 + (f" --config {a.config}" if a.config else "")
+                + (f" --sim-config {a.sim_config}" if a.sim_config else "")
                 + f" --report {a.report}",
                 "hardware": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores",
                 "date": time.strftime("%Y-%m-%d %H:%M"), "commit": commit, "wall_s": time.perf_counter() - t0,
-                "skipped": skipped}
+                "skipped": skipped, "sim_overrides": sim_overrides}
         write_report(staged.work_path, runs, cfg, meta)
+        if sim_overrides is not None:
+            (staged.work_path / "sim_config.yaml").write_text(yaml.safe_dump(sim_overrides, sort_keys=False))
         staged.commit()
     finally:
         staged.abort()
