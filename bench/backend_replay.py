@@ -34,14 +34,19 @@ from bathy_lc_ros.evaluation.metrics import ate
 from bathy_lc_ros.geometry import inv
 
 
-def record(presets: list[str], seeds: list[int], out: Path, config: Path | None) -> None:
+def record(presets: list[str], seeds: list[int], out: Path, config: Path | None,
+           sim_config: Path | None = None) -> None:
     import tempfile
+
+    from bathy_lc_ros.config.base import read_yaml
+    from bathy_lc_ros.sim.presets import apply_overrides
 
     from bathy_lc_ros.evaluation.families import simulate_one
     from bathy_lc_ros.evaluation.protocol_online import RecordingPipeline, evaluate_online
     from bathy_lc_ros.sim.presets import mission_preset
 
     cfg = load_evaluation_config(config)
+    sim = read_yaml(sim_config) if sim_config else None
     out.mkdir(parents=True, exist_ok=True)
     for preset in presets:
         for seed in seeds:
@@ -51,14 +56,14 @@ def record(presets: list[str], seeds: list[int], out: Path, config: Path | None)
                 continue
             t0 = time.perf_counter()
             with tempfile.TemporaryDirectory() as tmp:
-                bag, _meta, _ = simulate_one(preset, seed, Path(tmp))
+                bag, _meta, _ = simulate_one(preset, seed, Path(tmp), sim)
                 gt = GroundTruth.from_bag(bag, cfg.pipeline.topics.gt_odom)
                 pipe = RecordingPipeline(cfg.pipeline, None)
                 res = pipe.run(bag, None, progress=False)
             ev = evaluate_online(res, gt, cfg, pipe.outcomes, pipe.detected)
             rec = {"preset": preset, "seed": seed, "config": to_dict(cfg), "submaps": res.submaps,
                    "offered": pipe.detected, "dr": res.dr, "gt": gt.traj,
-                   "true_dr": to_dict(mission_preset(preset, seed).dr),
+                   "true_dr": to_dict(apply_overrides(mission_preset(preset, seed), sim).dr),
                    "ate_dr_m": ev.summary["ate"]["dr"]["rms_m"],
                    "ate_corrected_m": ev.summary["ate"]["corrected"]["rms_m"],
                    "backend": res.backend_stats}
@@ -250,6 +255,8 @@ def main(argv=None) -> int:
     r.add_argument("--seeds", default="0,1,2")
     r.add_argument("--out", type=Path, required=True)
     r.add_argument("--config", type=Path, default=None, help="evaluation config YAML (default: the defaults)")
+    r.add_argument("--sim-config", type=Path, default=None, help="simulator YAML on top of every preset "
+                   "(as evaluation.families --sim-config)")
     q = sub.add_parser("replay")
     q.add_argument("--runs", type=Path, required=True)
     q.add_argument("--variant", action="append", default=[], metavar="NAME[:KEY=VAL,...]",
@@ -265,7 +272,7 @@ def main(argv=None) -> int:
     q.add_argument("--report", type=Path, help="write results.md / results.json here (a new folder)")
     a = p.parse_args(argv)
     if a.cmd == "record":
-        record(a.presets.split(","), [int(s) for s in a.seeds.split(",")], a.out, a.config)
+        record(a.presets.split(","), [int(s) for s in a.seeds.split(",")], a.out, a.config, a.sim_config)
         return 0
     variants = [("default", [])]
     for v in a.variant:
