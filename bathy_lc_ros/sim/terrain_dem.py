@@ -122,7 +122,8 @@ def dem_heights(cfg: TerrainConfig, ny: int, nx: int, res: float, rng: np.random
     dem = load_dem(dem_path(cfg))
     cell = cfg.dem_cell_m or dem.cell_m
     if not cell:
-        raise ConfigError(f"terrain.dem_cell_m: {dem.path} does not give its cell size: set terrain.dem_cell_m")
+        raise ConfigError(f"terrain.dem_cell_m: {dem.path} does not give its cell size: set terrain.dem_cell_m "
+                          "(bathy-lc simulate --dem-cell-m)")
     h, nodata = _filled(dem.heights, dem.path)
     if cfg.dem_depths:
         h = -h
