@@ -1,0 +1,3 @@
+mbes:
+  range_noise_m: 0.1
+  range_noise_frac: 0.002
