@@ -39,11 +39,9 @@ def record(presets: list[str], seeds: list[int], out: Path, config: Path | None,
     import tempfile
 
     from bathy_lc_ros.config.base import read_yaml
-    from bathy_lc_ros.sim.presets import apply_overrides
-
     from bathy_lc_ros.evaluation.families import simulate_one
     from bathy_lc_ros.evaluation.protocol_online import RecordingPipeline, evaluate_online
-    from bathy_lc_ros.sim.presets import mission_preset
+    from bathy_lc_ros.sim.presets import apply_overrides, mission_preset
 
     cfg = load_evaluation_config(config)
     sim = read_yaml(sim_config) if sim_config else None
@@ -283,11 +281,10 @@ def main(argv=None) -> int:
         from bathy_lc_ros.io.outputs import StagedOutput
         staged = StagedOutput(a.report, "backend-replay-report", create=True, flag="--report",
                               command="bench/backend_replay.py")
+    from bathy_lc_ros.evaluation.families import git_commit
+    commit = git_commit()  # the code that replays, before it does
     rows, base = replay(a.runs, variants, a.closures, a.cov_scale, a.only, a.distortion)
     if staged is not None:
-        import subprocess
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).parent).stdout.strip()
         meta = {"command": "python bench/backend_replay.py " + " ".join(argv or sys.argv[1:]), "commit": commit,
                 "date": time.strftime("%Y-%m-%d %H:%M"),
                 "closures": a.closures + (f", covariances x {a.cov_scale:g}" if a.cov_scale != 1.0 else "")

@@ -144,7 +144,7 @@ def write_report(report: Path, runs: list[dict], cfg, meta: dict) -> None:
     (report / "results.md").write_text("\n".join(out) + "\n")
 
 
-def _commit() -> str:
+def git_commit() -> str:
     """HEAD's short hash, with ``+dirty`` when tracked files differ from it."""
     import subprocess
 
@@ -190,7 +190,7 @@ def main(argv=None) -> int:
             apply_overrides(mission_preset(a.presets.split(",")[0], 0), sim_overrides)  # bad keys: an error now
     except ConfigError as e:
         p.error(str(e))
-    commit = _commit()  # the code that runs, not the one checked out when it ends
+    commit = git_commit()  # the code that runs, not the one checked out when it ends
     presets = [s for s in a.presets.split(",") if s]
     seeds = [int(s) for s in a.seeds.split(",") if s]
     methods = [m for m in a.methods.split(",") if m]

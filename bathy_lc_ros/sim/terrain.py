@@ -418,7 +418,7 @@ def generate_terrain(cfg: TerrainConfig, extent: tuple[float, float, float, floa
                        rng.spawn(8)))
     # Families added later spawn after those: children 8, 9, ... (the first eight streams stay as they were).
     streams.update(zip(("trench", "pipeline"), rng.spawn(2)))
-    if weights.get("dem", 0.0) > 0:  # only then: a spawn more would change nothing, but stays out of the way
+    if weights.get("dem", 0.0) > 0:  # its window stream, spawned only for a mission that has a DEM
         streams["dem"] = rng.spawn(1)[0]
     dem_info = None
     h = np.zeros((ny, nx), dtype=np.float32)

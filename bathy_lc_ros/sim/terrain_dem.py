@@ -16,7 +16,9 @@ slack (``random``), turned by ``dem_rotation_deg``, and sampled bicubically at t
 """
 from __future__ import annotations
 
+import functools
 import math
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -59,12 +61,12 @@ def _read_asc(path: Path) -> tuple[np.ndarray, float]:
         if key not in header:
             raise ConfigError(f"terrain.dem_path: {path}: ESRI ASCII grid without '{key}' in its header")
     ny, nx = int(header["nrows"]), int(header["ncols"])
-    try:
-        data = np.array(" ".join(lines[k:]).split(), dtype=np.float64)
-    except ValueError:
-        raise ConfigError(f"terrain.dem_path: {path}: non-numeric values in the grid") from None
+    with warnings.catch_warnings():  # parsing stops at the first non-number: the count below then says so
+        warnings.simplefilter("ignore", DeprecationWarning)
+        data = np.fromstring("".join(lines[k:]), dtype=np.float64, sep=" ")  # text mode: no per-value objects
     if data.size != nx * ny:
-        raise ConfigError(f"terrain.dem_path: {path}: {data.size} values for a {ny} x {nx} grid (nrows x ncols)")
+        raise ConfigError(f"terrain.dem_path: {path}: {data.size} values for a {ny} x {nx} grid (nrows x ncols; "
+                          f"parsing stops at the first non-number)")
     h = data.reshape(ny, nx)[::-1].copy()  # the format lists rows north to south
     if "nodata_value" in header:
         h[h == header["nodata_value"]] = np.nan
@@ -72,10 +74,17 @@ def _read_asc(path: Path) -> tuple[np.ndarray, float]:
 
 
 def load_dem(path: Path) -> DemGrid:
-    """Read a DEM file (module docstring); a clear ConfigError for anything unusable."""
+    """Read a DEM file (module docstring); a clear ConfigError for anything unusable. Read once per file version
+    (``simulate --dem`` and every terrain it generates share it); the heights are read-only."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"terrain.dem_path: no such file: {path}")
+    st = path.stat()
+    return _load_dem(path.resolve(), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=4)
+def _load_dem(path: Path, _mtime_ns: int, _size: int) -> DemGrid:
     suffix = path.suffix.lower()
     cell = None
     try:
@@ -100,6 +109,7 @@ def load_dem(path: Path) -> DemGrid:
         raise ConfigError(f"terrain.dem_path: {path}: expected a 2-D grid of at least 4 x 4, got shape {h.shape}")
     if cell is not None and not (math.isfinite(cell) and cell > 0):
         raise ConfigError(f"terrain.dem_path: {path}: cell size {cell!r} is not a positive number")
+    h.setflags(write=False)
     return DemGrid(h, cell, path)
 
 
