@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import functools
 import math
-import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -61,12 +60,12 @@ def _read_asc(path: Path) -> tuple[np.ndarray, float]:
         if key not in header:
             raise ConfigError(f"terrain.dem_path: {path}: ESRI ASCII grid without '{key}' in its header")
     ny, nx = int(header["nrows"]), int(header["ncols"])
-    with warnings.catch_warnings():  # parsing stops at the first non-number: the count below then says so
-        warnings.simplefilter("ignore", DeprecationWarning)
+    try:
         data = np.fromstring("".join(lines[k:]), dtype=np.float64, sep=" ")  # text mode: no per-value objects
+    except ValueError:
+        raise ConfigError(f"terrain.dem_path: {path}: non-numeric values in the grid") from None
     if data.size != nx * ny:
-        raise ConfigError(f"terrain.dem_path: {path}: {data.size} values for a {ny} x {nx} grid (nrows x ncols; "
-                          f"parsing stops at the first non-number)")
+        raise ConfigError(f"terrain.dem_path: {path}: {data.size} values for a {ny} x {nx} grid (nrows x ncols)")
     h = data.reshape(ny, nx)[::-1].copy()  # the format lists rows north to south
     if "nodata_value" in header:
         h[h == header["nodata_value"]] = np.nan
