@@ -102,7 +102,9 @@ def _load_dem(path: Path, _mtime_ns: int, _size: int) -> DemGrid:
             h = np.asarray(np.load(path, allow_pickle=False), dtype=np.float64)
         else:
             raise ConfigError(f"terrain.dem_path: {path}: unknown DEM format '{suffix}' (use .asc, .npz or .npy)")
-    except (OSError, ValueError) as e:
+    except ConfigError:
+        raise
+    except (OSError, ValueError) as e:  # ConfigError is a ValueError: passed on above, not wrapped twice
         raise ConfigError(f"terrain.dem_path: {path}: unreadable ({e})") from None
     if h.ndim != 2 or min(h.shape) < 4:
         raise ConfigError(f"terrain.dem_path: {path}: expected a 2-D grid of at least 4 x 4, got shape {h.shape}")
