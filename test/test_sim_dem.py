@@ -147,3 +147,10 @@ def test_simulate_over_a_survey_dem_at_its_own_depth(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc != 0 and "the DEM covers 198 x 198 m" in err and "Traceback" not in err
     assert not (tmp_path / "bag2").exists()
+
+
+def test_a_non_numeric_grid_value_is_named_once(tmp_path):
+    (tmp_path / "bad.asc").write_text("ncols 3\nnrows 2\nxllcorner 0\nyllcorner 0\ncellsize 1\n1 2 3\n4 x 6\n")
+    with pytest.raises(ConfigError) as e:
+        load_dem(tmp_path / "bad.asc")
+    assert str(e.value) == f"terrain.dem_path: {tmp_path / 'bad.asc'}: non-numeric values in the grid"
