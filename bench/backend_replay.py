@@ -155,7 +155,8 @@ def replay_one(rec: dict, backend_cfg, drift_cfg, radius_m: float, closures: lis
     k = (st >= g0) & (st <= g1)
     bias = graph.dr_bias()
     kept = [p for p, s in graph.closure_status().items() if s == "kept"]
-    return {"ate_m": ate(np.asarray(corrected.poses)[k], gt.at(st[k])).rms_m, "bias": bias, "kept": len(kept)}
+    return {"ate_m": ate(np.asarray(corrected.poses)[k], gt.at(st[k])).rms_m, "bias": bias, "kept": len(kept),
+            "dr_scale": graph.stats.get("dr_scale")}
 
 
 def _config_with(cfg, sets: list[str]):
@@ -169,6 +170,11 @@ def _config_with(cfg, sets: list[str]):
         old = flat[key]
         flat[key] = val.lower() in ("1", "true", "yes") if isinstance(old, bool) else type(old)(val)
     return from_dict(type(cfg), unflatten(flat))
+
+
+def _scale_text(d) -> str:
+    """', k 0.31 x2': the learned DR sigma scale in force and the rebuilds (backend.dr_scale_learning); '' if off."""
+    return "" if not d else f", k {d['walk']:.2f}/{d['bias']:.2f} e{d['evidence']:.1f} x{d['rebuilds']}"
 
 
 def _bias_text(b) -> str:
@@ -200,10 +206,12 @@ def replay(runs: Path, variants: list[tuple[str, list[str]]], which: str, cov_sc
         for name, sets in variants:
             cfg = _config_with(from_dict(EvaluationConfig, rec["config"]), sets)
             r = replay_one(rec, cfg.pipeline.backend, cfg.pipeline.drift, cfg.pipeline.submaps.radius_m, closures)
-            row["variants"][name] = {"ate_m": r["ate_m"], "kept": r["kept"], "bias": _bias_text(r["bias"])}
+            row["variants"][name] = {"ate_m": r["ate_m"], "kept": r["kept"], "bias": _bias_text(r["bias"]),
+                                     "dr_scale": r["dr_scale"]}
         rows.append(row)
         print(f"{row['run']:16s} DR {row['ate_dr_m']:6.2f}  recorded {row['recorded_m']:6.2f}  " + "  ".join(
-            f"{n} {v['ate_m']:6.2f} ({v['kept']}/{row['offered']})" for n, v in row["variants"].items()), flush=True)
+            f"{n} {v['ate_m']:6.2f} ({v['kept']}/{row['offered']}{_scale_text(v['dr_scale'])})"
+            for n, v in row["variants"].items()), flush=True)
     names = [n for n, _ in variants]
     print("sum ATE (m): DR {:.2f}  recorded {:.2f}  ".format(sum(r["ate_dr_m"] for r in rows),
                                                             sum(r["recorded_m"] for r in rows))

@@ -7,7 +7,7 @@ import pytest
 
 from bathy_lc_ros import geometry as geo
 from bathy_lc_ros.config.drift import DriftConfig
-from bathy_lc_ros.verification.drift import DriftModel, DriftScale, DriftTrack, mahalanobis2
+from bathy_lc_ros.verification.drift import DriftModel, DriftScale, DriftTrack, dr_evidence, fit_dr_scales, mahalanobis2
 
 
 def straight_track(length_m: float, spacing_m: float) -> list[np.ndarray]:
@@ -112,3 +112,55 @@ def test_drift_scale_waits_holds_its_bounds_and_shrugs_off_one_wrong_closure():
         est.add(np.full(6, np.nan), Cs[0])
     with pytest.raises(ValueError, match="min_sigma"):
         DriftScale(min_closures=5, min_sigma=1.5, max_sigma=3.0)
+
+
+def _walk_and_bias(rng, m):
+    """(x, y, yaw) covariances of m closure pairs: a random walk over 100 m - 4 km of track and a bias part growing
+    with the time apart squared (drift 1 cm/s over 1-60 min), and closures as uncertain as a 0.2x DR."""
+    A = np.array([np.diag([rng.uniform(3.0, 20.0) ** 2] * 2 + [np.radians(rng.uniform(0.5, 2.0)) ** 2])
+                  for _ in range(m)])
+    Ab = np.array([np.diag([(0.01 * rng.uniform(60.0, 3600.0)) ** 2] * 2 + [0.0]) for _ in range(m)])
+    B = np.array([np.diag([rng.uniform(0.5, 2.0) ** 2] * 2 + [np.radians(rng.uniform(0.1, 0.4)) ** 2])
+                  for _ in range(m)])
+    return A, Ab, B
+
+
+@pytest.mark.parametrize("k_walk,k_bias", [(0.2, 0.2), (0.5, 0.15), (0.15, 0.6), (1.0, 1.0)])
+def test_fit_dr_scales_recovers_both_parts_with_the_closures_own_noise(k_walk, k_bias):
+    """Residuals drawn from k_walk^2 C_walk + k_bias^2 C_bias + C_closure: maximum likelihood recovers both factors
+    within 35 % from 120 closures (one grid step is 10 %; the smaller part is the less certain)."""
+    rng = np.random.default_rng(11)
+    A, Ab, B = _walk_and_bias(rng, 120)
+    D = np.array([rng.multivariate_normal(np.zeros(3), k_walk ** 2 * a + k_bias ** 2 * ab + b)
+                  for a, ab, b in zip(A, Ab, B)])
+    kw, kb = fit_dr_scales(D, A, Ab, B, 0.05, 2.0)
+    assert kw == pytest.approx(k_walk, rel=0.35) and kb == pytest.approx(k_bias, rel=0.35)
+    assert fit_dr_scales(D, A, np.zeros_like(Ab), B, 0.05, 2.0)[1] == 1.0  # no bias modelled: its factor stays 1
+
+
+def test_fit_dr_scales_bounds_one_wrong_closure_and_bad_input():
+    rng = np.random.default_rng(5)
+    A, Ab, B = _walk_and_bias(rng, 15)
+    D = np.array([rng.multivariate_normal(np.zeros(3), 0.09 * (a + ab) + b) for a, ab, b in zip(A, Ab, B)])
+    k = fit_dr_scales(D, A, Ab, B, 0.05, 5.0)
+    D_wrong = D.copy()
+    D_wrong[4] = [60.0, -40.0, 0.1]  # one gross closure: its Mahalanobis² is capped, the fit barely moves
+    kw, kb = fit_dr_scales(D_wrong, A, Ab, B, 0.05, 5.0)
+    assert kw == pytest.approx(k[0], rel=0.35) and kb == pytest.approx(k[1], rel=0.35)
+    assert fit_dr_scales(np.zeros((15, 3)), A, Ab, B, 0.1, 1.0) == (0.1, 0.1)  # DR exact: the floor
+    assert fit_dr_scales(D * 100.0, A, Ab, B, 0.1, 1.0) == (1.0, 1.0)  # far worse than the model: the cap
+    with pytest.raises(ValueError, match="deltas"):
+        fit_dr_scales(np.zeros(3), A, Ab, B, 0.1, 1.0)
+    with pytest.raises(ValueError, match="C_walk"):
+        fit_dr_scales(D, A[:3], Ab, B, 0.1, 1.0)
+    with pytest.raises(ValueError, match="min_sigma"):
+        fit_dr_scales(D, A, Ab, B, 2.0, 1.0)
+
+
+def test_dr_evidence_is_one_when_dr_is_exact_and_grows_with_its_error():
+    rng = np.random.default_rng(9)
+    _, _, B = _walk_and_bias(rng, 400)
+    exact = np.array([rng.multivariate_normal(np.zeros(3), b) for b in B])  # closure noise only
+    assert dr_evidence(exact, B) == pytest.approx(1.0, rel=0.15)
+    off = exact + np.array([5.0, 0.0, 0.0])  # DR 5 m off at every pair: far beyond the closures' 0.5-2 m
+    assert dr_evidence(off, B) > 5.0

@@ -40,7 +40,7 @@ import numpy as np
 
 from .. import geometry as geo
 from ..types import LoopClosure
-from ..verification.drift import mahalanobis2
+from ..verification.drift import HORIZONTAL, mahalanobis2
 from .convert import _PERM2, check_covariance, check_T, to_gtsam_cov
 from .convert import key as _key, pose3 as _pose3
 from .dr_bias import bias_key, bias_relative_covariance, distortion_bias_factor
@@ -161,6 +161,8 @@ class ClosureSelection:
         self._pool.add(PoolEntry(pair, self._index[src], self._index[tgt], T_target_source, cov),
                        self._T_odom[:n], self._S[:n], set(self._kept))
         self._reconcile(before)
+        if self._relearn_dr_scale():  # DR's learned quality moved: the held-out closures are gated again
+            self._reconcile(before)
         if pair not in self._kept and pair in self._closures:
             log.info("loop closure %s -> %s held out (%s)", src, tgt, self._state(pair))
         return pair in self._kept
@@ -182,6 +184,8 @@ class ClosureSelection:
         self._removed[f"removed:{reason}"] += 1
         log.info("loop closure %s -> %s removed (%s)", *pair, reason)
         self._reconcile(before)
+        if self._relearn_dr_scale():
+            self._reconcile(before)
         return True
 
     def _drop(self, pair: Key, status: str) -> None:
@@ -245,11 +249,16 @@ class ClosureSelection:
         R = geo.inv(T_t) @ T_s
         J = np.hstack([-geo.adjoint(geo.inv(R)), np.eye(6)])  # (X_t e^dt)^-1 X_s e^ds = R e^(ds - Ad(R^-1) dt)
         cov_rel = J @ P @ J.T
+        ours = self._index[tgt] >= self._first  # both in this mission: DR as the graph has it (learned scales)
         dr = self._track.relative_covariance(tgt, src)
+        if ours and self._dr_k[0] != 1.0:
+            d = np.ones(6)
+            d[list(HORIZONTAL)] = self._dr_k[0]
+            dr = dr * np.outer(d, d)
         if self.config.dr_bias:  # what the graph knows of this relative pose without closures includes the bias prior
             nt, ns = self._nodes[self._index[tgt]], self._nodes[self._index[src]]
             dr = dr + bias_relative_covariance(nt.T_odom_submap, ns.T_odom_submap, (ns.stamp_ns - nt.stamp_ns) * 1e-9,
-                                               self._bias_sigmas)
+                                               self._bias_sigmas_of(0) if ours else self._bias_sigmas)
         ratio = self.config.gate_informed_ratio
         if ratio < 1.0 and np.trace(cov_rel[:3, :3]) > ratio * np.trace(dr[:3, :3]):
             return None

@@ -17,11 +17,13 @@ from .. import geometry as geo
 from ..config.backend import BackendConfig
 from ..config.drift import DriftConfig
 from ..types import Trajectory
+from ..verification.drift import HORIZONTAL
 from .closures import ClosureChanges, ClosureSelection, _Closure
 from .convert import _PERM, check_T, from_gtsam_cov
 from .convert import key as _key, pose3 as _pose3
 from .dr_bias import (BLOCKS_PER_TAU, bias_key, bias_prior, bias_sigmas, bias_transition_factor, dr_bias_factor,
                       markov_coefficient, read_bias)
+from .dr_scale import DrScaleLearning
 from .pcm import ConsistencyPool, Key
 
 log = logging.getLogger("bathy_lc_ros.backend")
@@ -35,7 +37,7 @@ class _SubmapNode:
     travelled_m: float | None
 
 
-class PoseGraph(ClosureSelection):
+class PoseGraph(ClosureSelection, DrScaleLearning):
     """Incremental submap pose graph (iSAM2) with PCM + gate closure selection (closures.py) and a batch
     Levenberg–Marquardt reference."""
 
@@ -69,6 +71,12 @@ class PoseGraph(ClosureSelection):
         self._prior_missions = 0  # prior maps optimised jointly (each has its own DR bias)
         self._bias_sigmas = bias_sigmas(c.dr_bias_scale_sigma, c.dr_bias_course_sigma_deg, c.dr_bias_drift_sigma_mps)
         self._bias_blocks: dict[int, list[int]] = {}  # mission -> [first stamp ns, last bias block]
+        self._dr_k = (1.0, 1.0)  # sigma factors in force on this mission's DR random walk and bias prior
+        self._dr_k_learned = (1.0, 1.0)  # the latest learned ones (dr_scale_learning)
+        self._dr_k_closures = 0  # closures it was learned from
+        self._dr_evidence = float("nan")  # how clearly those closures show DR to be off (verification/drift.py)
+        self._dr_rescales = 0
+        self._mission_base_start = 0  # index in _base of this mission's first factor
 
     # ------------------------------------------------------------------ factors in force
     @property
@@ -96,20 +104,28 @@ class PoseGraph(ClosureSelection):
         self._theta = isam.getLinearizationPoint()
         return isam
 
-    def _dr_noise(self, distance_m: float) -> gtsam.noiseModel.Base:
+    def _dr_noise(self, distance_m: float, mission: int = 0) -> gtsam.noiseModel.Base:
         """The drift model's segment noise: variance grows linearly with distance (a random walk), so the
-        accumulated DR uncertainty does not depend on the submap spacing."""
+        accumulated DR uncertainty does not depend on the submap spacing. This mission's x, y and yaw sigmas are
+        times the learned random-walk scale (``dr_scale_learning``, dr_scale.py)."""
         sig = np.sqrt(np.diag(self.drift.segment_covariance(distance_m)))
+        if mission == 0 and self._dr_k[0] != 1.0:
+            h = list(HORIZONTAL)
+            sig[h] = np.maximum(sig[h] * self._dr_k[0], np.sqrt(self.drift.floor[h]))
         if self.config.dr_bias:  # the bias factor explains the systematic part
             sig[:2] = np.maximum(sig[:2] * self.config.dr_residual_fraction, self.drift.cfg.min_sigma_trans_m)
         return gtsam.noiseModel.Diagonal.Sigmas(sig[_PERM])  # gtsam order
+
+    def _bias_sigmas_of(self, mission: int) -> np.ndarray:
+        """A mission's DR bias prior sigmas: this mission's times the learned bias scale."""
+        return self._bias_sigmas * self._dr_k[1] if mission == 0 else self._bias_sigmas
 
     def _add_bias(self, mission: int, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                   stamp_ns: int) -> None:
         """A mission's DR bias variable (its first block) and its prior (nothing when ``dr_bias`` is off)."""
         if self.config.dr_bias:
             values.insert(bias_key(mission), np.zeros(4))
-            graph.add(bias_prior(bias_key(mission), self._bias_sigmas))
+            graph.add(bias_prior(bias_key(mission), self._bias_sigmas_of(mission)))
             self._bias_blocks[mission] = [int(stamp_ns), 0]
 
     def _bias_block_at(self, mission: int, stamp_ns: int) -> int:
@@ -132,7 +148,7 @@ class PoseGraph(ClosureSelection):
             prev_key = bias_key(mission, k - 1)
             init = a * self._estimate.atVector(prev_key) if self._estimate.exists(prev_key) else np.zeros(4)
             values.insert(bias_key(mission, k), init)
-            graph.add(bias_transition_factor(prev_key, bias_key(mission, k), a, self._bias_sigmas))
+            graph.add(bias_transition_factor(prev_key, bias_key(mission, k), a, self._bias_sigmas_of(mission)))
         self._bias_blocks[mission][1] = block
         return bias_key(mission, block)
 
@@ -146,7 +162,7 @@ class PoseGraph(ClosureSelection):
             dist = max(node.travelled_m - prev.travelled_m, 0.0)
         else:
             dist = float(np.linalg.norm(Z[:3, 3]))
-        noise = self._dr_noise(dist)
+        noise = self._dr_noise(dist, mission)
         if c.dr_bias:
             kb = self._bias_block_key(mission, (prev.stamp_ns + node.stamp_ns) // 2, graph, values)
             yaw = float(np.arctan2(prev.T_odom_submap[1, 0], prev.T_odom_submap[0, 0]))
@@ -245,12 +261,8 @@ class PoseGraph(ClosureSelection):
         new_graph, new_values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         blocks_before = {m: list(v) for m, v in self._bias_blocks.items()}
         if len(self._nodes) == self._first:
-            c = self.config
-            sig = np.r_[np.full(3, np.radians(c.prior_sigma_rot_deg)), np.full(3, c.prior_sigma_trans_m)]
-            if self._offset_cov is not None:  # onto a prior map: as loose as the offset between the frames
-                sig = np.maximum(sig, np.sqrt(np.diag(self._offset_cov))[_PERM])
-            new_graph.add(gtsam.PriorFactorPose3(_key(submap_id), _pose3(T_odom_submap),
-                                                 gtsam.noiseModel.Diagonal.Sigmas(sig)))
+            self._mission_base_start = self._base.size()
+            new_graph.add(self._first_prior(node))
             self._add_bias(0, new_graph, new_values, stamp_ns)
             T_map_submap_init = T_odom_submap
         else:
@@ -275,6 +287,14 @@ class PoseGraph(ClosureSelection):
         self._nodes.append(node)
         self._track_add(node, segment_cov=self._offset_cov if len(self._nodes) == self._first + 1 else None)
         self._last = ClosureChanges()
+
+    def _first_prior(self, node: _SubmapNode) -> gtsam.NonlinearFactor:
+        """The prior on this mission's first submap: pinned to odom, or as loose as the offset onto a prior map."""
+        c = self.config
+        sig = np.r_[np.full(3, np.radians(c.prior_sigma_rot_deg)), np.full(3, c.prior_sigma_trans_m)]
+        if self._offset_cov is not None:  # onto a prior map: as loose as the offset between the frames
+            sig = np.maximum(sig, np.sqrt(np.diag(self._offset_cov))[_PERM])
+        return gtsam.PriorFactorPose3(_key(node.id), _pose3(node.T_odom_submap), gtsam.noiseModel.Diagonal.Sigmas(sig))
 
     def _track_add(self, node: _SubmapNode, segment_cov: np.ndarray | None = None) -> None:
         """The drift track (prefix sums of the DR covariance, odom frame) that PCM's cycles use; ``segment_cov``
@@ -388,7 +408,9 @@ class PoseGraph(ClosureSelection):
         """submaps; closures_accepted (in the graph now); closures_rejected {reason: n}: refusals per call
         (unknown_submap, self_loop, duplicate, bad_pose, bad_covariance, update_failed), the pooled closures held
         out now (pcm_inconsistent, inconsistent_with_graph) and removals (removed:<reason>); update_failures;
-        dr_bias (this mission's estimate: scale, course_deg, drift_mps) when ``dr_bias`` is on."""
+        dr_bias (this mission's estimate: scale, course_deg, drift_mps) when ``dr_bias`` is on; dr_scale (the
+        sigma factors in force on the DR random walk and bias prior, the latest learned pair, the evidence, rebuilds)
+        when ``dr_scale_learning`` is on (dr_scale.py)."""
         rejected = Counter(self._rejected)
         for k in self._closures:
             if k not in self._kept:
@@ -398,6 +420,9 @@ class PoseGraph(ClosureSelection):
                "closures_rejected": dict(rejected), "update_failures": self._failures}
         if self._first:
             out["prior_submaps"] = self._first
+        if self.config.dr_scale_learning:
+            out["dr_scale"] = {"walk": self._dr_k[0], "bias": self._dr_k[1], "learned": list(self._dr_k_learned),
+                               "evidence": self._dr_evidence, "rebuilds": self._dr_rescales}
         bias = self.dr_bias()
         if bias is not None:
             out["dr_bias"] = {"scale": bias.scale, "course_deg": float(np.degrees(bias.course_rad)),

@@ -69,6 +69,30 @@ class BackendConfig:
                                  "back-end node ignores it.")
     dr_bias_drift_sigma_mps: float = param(0.01, min=1e-6, max=2.0, help="DR bias prior: constant position drift "
                                            "sigma per horizontal axis, m/s.")
+    dr_scale_learning: bool = param(False, help="Learn DR's real quality from the closures (backend/dr_scale.py): "
+                                    "while their DR residuals (x, y, yaw) stay within what their own covariances "
+                                    "explain (dr_scale_max_evidence), this mission's DR random walk and DR bias prior "
+                                    "get the maximum-likelihood sigma factors the residuals support "
+                                    "(verification/drift.py fit_dr_scales, within dr_scale_min_sigma .. "
+                                    "dr_scale_max_sigma) and the graph is rebuilt. A drift model set for a worse "
+                                    "navigation suite than the vehicle's otherwise lets closures a metre off bend a "
+                                    "DR that was better than them, and the DR bias extrapolates that over the "
+                                    "mission. PCM and the detector keep the model.")
+    dr_scale_min_closures: int = param(5, min=1, max=1000, help="Closures in the graph before the learned DR scale "
+                                       "is used (1 until then).")
+    dr_scale_min_sigma: float = param(0.1, min=0.01, max=1.0, help="The learned DR sigma factor is at least this.")
+    dr_scale_max_sigma: float = param(1.0, min=1.0, max=20.0, help="The learned DR sigma factor is at most this "
+                                      "(1: the back-end only ever trusts DR more than the model, never less).")
+    dr_scale_max_evidence: float = param(3.0, min=0.0, help="The learned DR scale is used only while the closures' "
+                                         "DR residuals are within this many times what their own covariances explain "
+                                         "(median Mahalanobis² over its chi-square median): DR is then as good as the "
+                                         "closures can tell. Where they show DR errors clearly above their noise, the "
+                                         "drift model stays as configured (a random walk and a constant bias do not "
+                                         "describe a heading random walk; tightened, the graph under-corrects it). "
+                                         "Measured (SIMULATION): sand waves under a 0.2x DR 0.5-2.0; the demo's DR on "
+                                         "low relief and flat seabed 8-44")
+    dr_scale_rebuild_ratio: float = param(1.25, min=1.01, max=10.0, help="The graph is rebuilt with a newly learned "
+                                          "DR scale once it differs from the one in force by more than this factor.")
 
     pcm: bool = param(True, help="Pairwise consistency maximisation: only the largest set of mutually consistent "
                       "closures (DR cycle test) goes into the graph; the others wait in the pool and come in if "

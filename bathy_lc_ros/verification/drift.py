@@ -126,6 +126,64 @@ class DriftScale:
         return math.sqrt(self.variance_scale)
 
 
+def dr_evidence(deltas: np.ndarray, C_closure: np.ndarray) -> float:
+    """How clearly closures show DR to be off: the median over closures of their DR residual's Mahalanobis^2 under
+    their own covariance alone, over its chi-square median (about 1 when DR is as right as the closures can tell).
+    deltas: (M, d); C_closure: (M, d, d)."""
+    D, B = np.asarray(deltas, dtype=float), np.asarray(C_closure, dtype=float)
+    x = np.linalg.solve(B, D[..., None])[..., 0]
+    return float(np.median(np.einsum("mi,mi->m", D, x))) / chi2_threshold(D.shape[1], 0.5)
+
+
+def fit_dr_scales(deltas: np.ndarray, C_walk: np.ndarray, C_bias: np.ndarray, C_closure: np.ndarray,
+                  min_sigma: float, max_sigma: float, steps: int = 25, level: float = 0.999) -> tuple[float, float]:
+    """Sigma factors (k_walk, k_bias) on the two parts of a DR error model, its random walk (variance growing with
+    the distance between the poses) and its bias prior (growing with the square of their time apart): the
+    maximum-likelihood pair for closures' DR residuals ``delta ~ N(0, k_walk^2 C_walk + k_bias^2 C_bias +
+    C_closure)``, on a log grid of ``steps`` per factor within [min_sigma, max_sigma]. Robust: closures beyond the
+    chi-square ``level`` quantile at the fit are left out and the pair fitted again (twice; at least half are kept).
+
+    deltas: (M, d); C_walk, C_bias, C_closure: (M, d, d), same frame and components (C_bias all zero: no bias
+    modelled, k_bias is 1 clipped to the bounds). → (k_walk, k_bias)."""
+    D = np.asarray(deltas, dtype=float)
+    if D.ndim != 2 or len(D) == 0:
+        raise ValueError(f"deltas: need (M, d) with M >= 1, got shape {D.shape}")
+    shape = (len(D), D.shape[1], D.shape[1])
+    A, Ab, B = (np.asarray(x, dtype=float) for x in (C_walk, C_bias, C_closure))
+    if A.shape != shape or Ab.shape != shape or B.shape != shape:
+        raise ValueError(f"C_walk {A.shape}, C_bias {Ab.shape} and C_closure {B.shape} must all be {shape}")
+    if not (0.0 < min_sigma <= max_sigma):
+        raise ValueError(f"need 0 < min_sigma <= max_sigma, got {min_sigma}, {max_sigma}")
+    ks = np.geomspace(min_sigma, max_sigma, steps) if max_sigma > min_sigma else np.array([min_sigma])
+    kbs = ks if np.any(Ab) else np.array([min(max(1.0, min_sigma), max_sigma)])
+
+    def d2_at(kw: float, kb: float, m) -> tuple[np.ndarray, np.ndarray]:
+        C = kw * kw * A[m] + kb * kb * Ab[m] + B[m]
+        x = np.linalg.solve(C, D[m][..., None])[..., 0]
+        return np.einsum("mi,mi->m", D[m], x), np.linalg.slogdet(C)[1]
+
+    def fit(m) -> tuple[float, float]:
+        best, arg = np.inf, (float(ks[-1]), float(kbs[-1]))
+        for kw in ks:
+            for kb in kbs:
+                d2, logdet = d2_at(kw, kb, m)
+                nll = float(np.sum(logdet) + np.sum(d2))
+                if nll < best:
+                    best, arg = nll, (float(kw), float(kb))
+        return arg
+
+    keep = np.ones(len(D), dtype=bool)
+    k = fit(keep)
+    gate = chi2_threshold(D.shape[1], level)
+    for _ in range(2):
+        inliers = d2_at(*k, slice(None))[0] <= gate
+        if inliers.sum() < 0.5 * len(D) or np.array_equal(inliers, keep):
+            break
+        keep = inliers
+        k = fit(keep)
+    return k
+
+
 def mahalanobis2(delta: np.ndarray, cov: np.ndarray) -> float:
     """delta^T cov^-1 delta for a (6,) residual and a (6, 6) covariance (pseudo-inverse if singular)."""
     delta = np.asarray(delta, dtype=float)
