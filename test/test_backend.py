@@ -100,9 +100,10 @@ def test_loop_closures_cut_ate_by_90_percent(sim, square_default):
     print(f"ATE DR {ate_dr:.3f} m -> optimised {ate_opt:.3f} m")
     assert ate_dr > 3.0  # the drift is real
     assert ate_opt <= 0.1 * ate_dr
-    stats = {k: v for k, v in pg.stats.items() if k != "dr_bias"}  # dr_bias: test_dr_bias.py
+    stats = {k: v for k, v in pg.stats.items() if k not in ("dr_bias", "dr_scale")}  # their own tests
     assert stats == {"submaps": len(idx), "closures_accepted": len(idx) - PER_LAP,
                      "closures_rejected": {}, "update_failures": 0}
+    assert pg.stats["dr_scale"]["rebuilds"] == 0  # exact closures of a drifting DR: the model stays
     # map == odom at the first submap; T_map_odom is the latest correction
     np.testing.assert_allclose(pg.optimized_poses()[0], T_dr[0], atol=1e-5)
     k = len(idx) - 1

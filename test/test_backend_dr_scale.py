@@ -16,7 +16,8 @@ from bathy_lc_ros.types import Submap
 
 from test_backend import NS, PER_LAP, SPACING, ate, as_array, closure, simulate
 
-LEARN = BackendConfig(dr_scale_learning=True)
+LEARN = BackendConfig()  # dr_scale_learning is on by default
+MODEL = BackendConfig(dr_scale_learning=False)
 
 
 def good_dr_square(seed: int, laps: int = 4):
@@ -63,13 +64,13 @@ def test_closures_a_metre_off_no_longer_bend_a_dr_better_than_them(seed, shift_m
     lcs = closures_with_errors(sq, seed, shift_m=shift_m)
     T_true, T_dr, idx = sq[1], sq[2], sq[3]
     ate_dr = ate(T_dr[idx], T_true[idx])
-    default = run(sq, lcs)
+    default = run(sq, lcs, MODEL)
     learned = run(sq, lcs, LEARN)
-    ate_default = ate(as_array(default.optimized_poses()), T_true[idx])
+    ate_model = ate(as_array(default.optimized_poses()), T_true[idx])
     ate_learned = ate(as_array(learned.optimized_poses()), T_true[idx])
-    assert ate_default > ate_dr + 0.2  # the failure it fixes (0.92-2.40 m vs DR 0.61-0.71 m)
+    assert ate_model > ate_dr + 0.2  # the failure it fixes (0.92-2.40 m vs DR 0.61-0.71 m)
     assert ate_learned < ate_dr + 0.2
-    assert ate_learned < ate_default
+    assert ate_learned < ate_model
     st = learned.stats["dr_scale"]
     assert st["walk"] == st["bias"] == pytest.approx(0.1)  # at the floor: this DR is ~0.02x the model
     assert st["evidence"] < 3.0 and 1 <= st["rebuilds"] <= 4
@@ -89,7 +90,7 @@ def test_rebuilt_graph_is_the_graph_of_the_scaled_drift_model(with_prior_map):
     st = learned.stats["dr_scale"]
     kw, kb = st["walk"], st["bias"]
     assert kw < 0.5 and kb < 0.5 and st["rebuilds"] >= 1
-    d, b = DriftConfig(), BackendConfig()
+    d, b = DriftConfig(), MODEL
     drift_k = dataclasses.replace(d, horizontal_fraction=d.horizontal_fraction * kw, yaw_deg=d.yaw_deg * kw)
     backend_k = dataclasses.replace(b, dr_bias_scale_sigma=b.dr_bias_scale_sigma * kb,
                                     dr_bias_course_sigma_deg=b.dr_bias_course_sigma_deg * kb,
@@ -105,11 +106,12 @@ def test_rebuilt_graph_is_the_graph_of_the_scaled_drift_model(with_prior_map):
     assert np.abs(as_array(learned.optimized_poses())[:, :3, 3] - A[:, :3, 3]).max() < 0.01
 
 
-def test_off_by_default_and_capped_at_the_model():
+def test_off_and_capped_at_the_model():
     """Off: no dr_scale in the stats. On, with a DR far worse than its model (a 20 deg/km gyro drift) and exact
     closures: the closures show it (evidence far above 3), the model stays, nothing is rebuilt."""
+    assert BackendConfig().dr_scale_learning
     sq = good_dr_square(1)
-    assert "dr_scale" not in run(sq, closures_with_errors(sq, 1)).stats
+    assert "dr_scale" not in run(sq, closures_with_errors(sq, 1), MODEL).stats
     s, T_true, T_dr = simulate(seed=4, laps=3, bias_deg_per_m=0.02, rw_deg=0.05, scale=0.01)
     idx = np.arange(0, len(s), SPACING)
     poor = (s, T_true, T_dr, idx)

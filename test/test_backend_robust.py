@@ -80,7 +80,7 @@ def test_wrong_group_rejected_in_either_order(scaled_sim, correct_only, order, c
     correct = [(k, k - PER_LAP) for k in range(PER_LAP, len(idx))]
     assert all(status[c] == "kept" for c in correct) and len(status) == len(correct) + len(WRONG)
     assert correct_only.stats["closures_accepted"] == len(correct)
-    stats = {k: v for k, v in pg.stats.items() if k != "dr_bias"}  # dr_bias: test_dr_bias.py
+    stats = {k: v for k, v in pg.stats.items() if k not in ("dr_bias", "dr_scale")}  # their own tests
     assert stats == {"submaps": len(idx), "closures_accepted": len(correct),
                      "closures_rejected": {"pcm_inconsistent": len(WRONG)}, "update_failures": 0}
     assert ate_pg <= ate_dr

@@ -69,7 +69,7 @@ class BackendConfig:
                                  "back-end node ignores it.")
     dr_bias_drift_sigma_mps: float = param(0.01, min=1e-6, max=2.0, help="DR bias prior: constant position drift "
                                            "sigma per horizontal axis, m/s.")
-    dr_scale_learning: bool = param(False, help="Learn DR's real quality from the closures (backend/dr_scale.py): "
+    dr_scale_learning: bool = param(True, help="Learn DR's real quality from the closures (backend/dr_scale.py): "
                                     "while their DR residuals (x, y, yaw) stay within what their own covariances "
                                     "explain (dr_scale_max_evidence), this mission's DR random walk and DR bias prior "
                                     "get the maximum-likelihood sigma factors the residuals support "
@@ -77,7 +77,9 @@ class BackendConfig:
                                     "dr_scale_max_sigma) and the graph is rebuilt. A drift model set for a worse "
                                     "navigation suite than the vehicle's otherwise lets closures a metre off bend a "
                                     "DR that was better than them, and the DR bias extrapolates that over the "
-                                    "mission. PCM and the detector keep the model.")
+                                    "mission (SIMULATION, sand waves under a 0.2x DR: ATE 1.6-1.9 m -> 4.7-7.0 m; "
+                                    "learned: 0.9-2.2 m, replayed). PCM and the detector keep the model. false = "
+                                    "the drift model as configured, always.")
     dr_scale_min_closures: int = param(5, min=1, max=1000, help="Closures in the graph before the learned DR scale "
                                        "is used (1 until then).")
     dr_scale_min_sigma: float = param(0.1, min=0.01, max=1.0, help="The learned DR sigma factor is at least this.")

@@ -178,7 +178,7 @@
       dr_residual_fraction: 1.0
       distortion_bias: 'off'
       dr_bias_drift_sigma_mps: 0.01
-      dr_scale_learning: false
+      dr_scale_learning: true
       dr_scale_min_closures: 5
       dr_scale_min_sigma: 0.1
       dr_scale_max_sigma: 1.0
