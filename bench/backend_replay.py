@@ -173,8 +173,12 @@ def _config_with(cfg, sets: list[str]):
 
 
 def _scale_text(d) -> str:
-    """', k 0.31 x2': the learned DR sigma scale in force and the rebuilds (backend.dr_scale_learning); '' if off."""
-    return "" if not d else f", k {d['walk']:.2f}/{d['bias']:.2f} e{d['evidence']:.1f} x{d['rebuilds']}"
+    """', k 0.10/0.10 e0.7 x1': the learned DR scales in force (random walk / bias), the closures' evidence and the
+    rebuilds (backend.dr_scale_learning); '' if off."""
+    if not d:
+        return ""
+    ev = "-" if d["evidence"] is None else f"{d['evidence']:.1f}"
+    return f", k {d['walk']:.2f}/{d['bias']:.2f} e{ev} x{d['rebuilds']}"
 
 
 def _bias_text(b) -> str:

@@ -111,6 +111,8 @@ def test_off_and_capped_at_the_model():
     closures: the closures show it (evidence far above 3), the model stays, nothing is rebuilt."""
     assert BackendConfig().dr_scale_learning
     sq = good_dr_square(1)
+    assert run(sq, {}).stats["dr_scale"] == {"walk": 1.0, "bias": 1.0, "learned": [1.0, 1.0], "evidence": None,
+                                           "rebuilds": 0}  # no closures: nothing learned
     assert "dr_scale" not in run(sq, closures_with_errors(sq, 1), MODEL).stats
     s, T_true, T_dr = simulate(seed=4, laps=3, bias_deg_per_m=0.02, rw_deg=0.05, scale=0.01)
     idx = np.arange(0, len(s), SPACING)

@@ -422,7 +422,8 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
             out["prior_submaps"] = self._first
         if self.config.dr_scale_learning:
             out["dr_scale"] = {"walk": self._dr_k[0], "bias": self._dr_k[1], "learned": list(self._dr_k_learned),
-                               "evidence": self._dr_evidence, "rebuilds": self._dr_rescales}
+                               "evidence": self._dr_evidence if np.isfinite(self._dr_evidence) else None,
+                               "rebuilds": self._dr_rescales}
         bias = self.dr_bias()
         if bias is not None:
             out["dr_bias"] = {"scale": bias.scale, "course_deg": float(np.degrees(bias.course_rad)),
