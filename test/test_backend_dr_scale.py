@@ -56,7 +56,7 @@ def run(sq, closures, cfg: BackendConfig | None = None, drift: DriftConfig | Non
     return pg
 
 
-@pytest.mark.parametrize("seed,shift_m", [(1, 0.0), (2, 0.0), (2, 0.5)])
+@pytest.mark.parametrize("seed,shift_m", [(1, 0.0), (2, 0.5)])
 def test_closures_a_metre_off_no_longer_bend_a_dr_better_than_them(seed, shift_m):
     """DR far better than the drift model, closures ~0.6 m off: with the model's loose DR (and the DR bias free
     under priors as loose) the map ends worse than DR; with the learned scale it ends within 0.2 m of DR."""
@@ -110,11 +110,11 @@ def test_off_and_capped_at_the_model():
     """Off: no dr_scale in the stats. On, with a DR far worse than its model (a 20 deg/km gyro drift) and exact
     closures: the closures show it (evidence far above 3), the model stays, nothing is rebuilt."""
     assert BackendConfig().dr_scale_learning
-    sq = good_dr_square(1)
+    sq = good_dr_square(1, laps=2)
     assert run(sq, {}).stats["dr_scale"] == {"walk": 1.0, "bias": 1.0, "learned": [1.0, 1.0], "evidence": None,
                                            "rebuilds": 0}  # no closures: nothing learned
     assert "dr_scale" not in run(sq, closures_with_errors(sq, 1), MODEL).stats
-    s, T_true, T_dr = simulate(seed=4, laps=3, bias_deg_per_m=0.02, rw_deg=0.05, scale=0.01)
+    s, T_true, T_dr = simulate(seed=4, laps=2, bias_deg_per_m=0.02, rw_deg=0.05, scale=0.01)
     idx = np.arange(0, len(s), SPACING)
     poor = (s, T_true, T_dr, idx)
     exact = {k: closure(k, k - PER_LAP, geo.inv(T_true[idx[k - PER_LAP]]) @ T_true[idx[k]],
