@@ -52,11 +52,11 @@ class DrScaleLearning:
         return sorted(k for k in self._pool.clique
                       if self._index[k[0]] >= self._first and self._index[k[1]] >= self._first)
 
-    def learned_dr_scale(self) -> tuple[float, float]:
-        """(k_walk, k_bias) learned from the PCM set's closures within this mission: (1, 1) below
-        ``dr_scale_min_closures`` closures or above ``dr_scale_max_evidence``."""
+    def learned_dr_scale(self, pairs: list | None = None) -> tuple[float, float]:
+        """(k_walk, k_bias) learned from the PCM set's closures within this mission (``pairs``, by default
+        :meth:`_own_closures`): (1, 1) below ``dr_scale_min_closures`` closures or above ``dr_scale_max_evidence``."""
         c = self.config
-        pairs = self._own_closures()
+        pairs = self._own_closures() if pairs is None else pairs
         if len(pairs) < c.dr_scale_min_closures:
             return 1.0, 1.0
         h = list(HORIZONTAL)
@@ -81,10 +81,11 @@ class DrScaleLearning:
         c = self.config
         if not c.dr_scale_learning or len(self._mission) < 2:
             return False
-        n = len(self._own_closures())
+        pairs = self._own_closures()
+        n = len(pairs)
         if n < max(c.dr_scale_min_closures, RELEARN_GROWTH * self._dr_k_closures):
             return False
-        k = self._dr_k_learned = self.learned_dr_scale()
+        k = self._dr_k_learned = self.learned_dr_scale(pairs)
         if max(abs(math.log(a / b)) for a, b in zip(k, self._dr_k)) <= math.log(c.dr_scale_rebuild_ratio):
             return False
         log.info("DR scale: the closures in the graph say DR's random walk is %.2fx the drift model's sigma and its "

@@ -80,10 +80,11 @@ class BackendConfig:
                                     "mission (SIMULATION, sand waves under a 0.2x DR: ATE 1.6-1.9 m -> 4.7-7.0 m; "
                                     "learned: 0.9-2.2 m, replayed). PCM and the detector keep the model. false = "
                                     "the drift model as configured, always.")
-    dr_scale_min_closures: int = param(5, min=1, max=1000, help="Closures in the graph before the learned DR scale "
-                                       "is used (1 until then).")
-    dr_scale_min_sigma: float = param(0.1, min=0.01, max=1.0, help="The learned DR sigma factor is at least this.")
-    dr_scale_max_sigma: float = param(1.0, min=1.0, max=20.0, help="The learned DR sigma factor is at most this "
+    dr_scale_min_closures: int = param(5, min=1, max=1000, help="Closures (the PCM set's, within this mission) "
+                                       "before the DR scales are learned (1 until then).")
+    dr_scale_min_sigma: float = param(0.1, min=0.01, max=1.0, help="The learned DR sigma factors (random walk, bias) "
+                                      "are at least this.")
+    dr_scale_max_sigma: float = param(1.0, min=1.0, max=20.0, help="The learned DR sigma factors are at most this "
                                       "(1: the back-end only ever trusts DR more than the model, never less).")
     dr_scale_max_evidence: float = param(3.0, min=0.0, help="The learned DR scale is used only while the closures' "
                                          "DR residuals are within this many times what their own covariances explain "

@@ -157,20 +157,18 @@ def fit_dr_scales(deltas: np.ndarray, C_walk: np.ndarray, C_bias: np.ndarray, C_
     ks = np.geomspace(min_sigma, max_sigma, steps) if max_sigma > min_sigma else np.array([min_sigma])
     kbs = ks if np.any(Ab) else np.array([min(max(1.0, min_sigma), max_sigma)])
 
-    def d2_at(kw: float, kb: float, m) -> tuple[np.ndarray, np.ndarray]:
+    KW, KB = (g.ravel() for g in np.meshgrid(ks, kbs, indexing="ij"))  # the grid, k_walk major
+
+    def d2_at(kw, kb, m) -> tuple[np.ndarray, np.ndarray]:
+        """Mahalanobis² (..., M') and log-determinants at factors ``kw``, ``kb`` (scalars or (G, 1, 1, 1))."""
         C = kw * kw * A[m] + kb * kb * Ab[m] + B[m]
-        x = np.linalg.solve(C, D[m][..., None])[..., 0]
-        return np.einsum("mi,mi->m", D[m], x), np.linalg.slogdet(C)[1]
+        x = np.linalg.solve(C, np.broadcast_to(D[m][..., None], C.shape[:-1] + (1,)))[..., 0]
+        return np.einsum("...mi,...mi->...m", D[m], x), np.linalg.slogdet(C)[1]
 
     def fit(m) -> tuple[float, float]:
-        best, arg = np.inf, (float(ks[-1]), float(kbs[-1]))
-        for kw in ks:
-            for kb in kbs:
-                d2, logdet = d2_at(kw, kb, m)
-                nll = float(np.sum(logdet) + np.sum(d2))
-                if nll < best:
-                    best, arg = nll, (float(kw), float(kb))
-        return arg
+        d2, logdet = d2_at(KW[:, None, None, None], KB[:, None, None, None], m)
+        g = int(np.argmin(logdet.sum(axis=1) + d2.sum(axis=1)))  # the first of equal ones, k_walk major
+        return float(KW[g]), float(KB[g])
 
     keep = np.ones(len(D), dtype=bool)
     k = fit(keep)
