@@ -164,3 +164,5 @@ def test_dr_evidence_is_one_when_dr_is_exact_and_grows_with_its_error():
     assert dr_evidence(exact, B) == pytest.approx(1.0, rel=0.15)
     off = exact + np.array([5.0, 0.0, 0.0])  # DR 5 m off at every pair: far beyond the closures' 0.5-2 m
     assert dr_evidence(off, B) > 5.0
+    with pytest.raises(ValueError, match="dr_evidence"):
+        dr_evidence(exact, B[:3])

@@ -131,6 +131,9 @@ def dr_evidence(deltas: np.ndarray, C_closure: np.ndarray) -> float:
     their own covariance alone, over its chi-square median (about 1 when DR is as right as the closures can tell).
     deltas: (M, d); C_closure: (M, d, d)."""
     D, B = np.asarray(deltas, dtype=float), np.asarray(C_closure, dtype=float)
+    if D.ndim != 2 or len(D) == 0 or B.shape != (len(D), D.shape[1], D.shape[1]):
+        raise ValueError(f"dr_evidence: need deltas (M, d) with M >= 1 and C_closure (M, d, d), got {D.shape} and "
+                         f"{B.shape}")
     x = np.linalg.solve(B, D[..., None])[..., 0]
     return float(np.median(np.einsum("mi,mi->m", D, x))) / chi2_threshold(D.shape[1], 0.5)
 
