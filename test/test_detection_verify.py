@@ -203,8 +203,9 @@ def test_on_a_noisy_flat_seabed_a_rival_that_fits_worse_beyond_chance_is_no_riva
     t = Submap(0, 10**9, T_t, 0, 0, Pt.astype(np.float32), 0.0)
     s = Submap(1, 2 * 10**9, E @ T_s, 0, 0, Ps.astype(np.float32), 3000.0)
     T_true = geo.inv(T_t) @ T_s
-    # with 50 GICP iterations the rival stays at its landscape minimum (with the default 150 it slides off it)
-    ratio_only = verify(s, t, None, 8.0, gicp_iterations=50, ambiguity_min_z=0.0)
+    # with 50 GICP iterations the rival stays at its landscape minimum (with the default 150 it slides off it);
+    # the wide pose published as is (its fine stage moves the best pose and the rival with it)
+    ratio_only = verify(s, t, None, 8.0, gicp_iterations=50, ambiguity_min_z=0.0, fine_final_cost_ratio=0.0)
     assert ratio_only.status == "ambiguous" and ratio_only.rival is not None
     assert ratio_only.rival.fit.cost < 1.5 * ratio_only.best.fit.cost
     assert np.linalg.norm(ratio_only.rival.reg.T_target_source[:2, 3] - T_true[:2, 3]) > 10.0

@@ -46,7 +46,7 @@ RETRY_WITH_CORRELATION = frozenset({"ransac_failed", "implausible_coarse", "gicp
 
 
 class Hypothesis(NamedTuple):
-    origin: str  # 'ransac<k>', 'dr', 'correlation<k>', 'landscape<k>', 'fine'
+    origin: str  # 'ransac<k>', 'dr', 'correlation<k>', 'landscape<k>', 'fine'; '<origin>+fine': its fine stage
     T_init: np.ndarray
     reg: Registration
     fit: FitScore
@@ -244,15 +244,35 @@ class PairVerifier:
         for _ in range(2 if self.cfg.verification.correlation_hypotheses > 0 else 0):
             r = verdict.rival  # the ambiguity search found a basin that fits better: it is the answer to verify
             if (verdict.status != "ambiguous" or r is None or not r.reg.converged
-                    or not r.fit.cost * self.cfg.verification.ambiguity_cost_ratio < best.fit.cost):
+                    or not r.fit.cost * self.cfg.verification.ambiguity_cost_ratio < verdict.best.fit.cost):
                 break  # only clearly better: else the old best would make the new one ambiguous in turn
             best = r
             verdict = self._accept(s, t, best, hyps, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface)
         self._t("verification", t0)
         return verdict
 
+    def _finer(self, best: Hypothesis, hyps, Ps, Pt, Pfit, surface, T_prior, C_dr) -> Hypothesis:
+        """``best`` refined again by GICP with only close correspondences (coarse to fine), when that converges,
+        passes the DR gate, overlaps enough and fits within ``fine_final_cost_ratio`` of it (appended to ``hyps``);
+        else ``best``. The wide radius also pairs source points beyond the target's edge and pulls the source onto
+        it: on weakly constraining seabed (glacial lineations, sand-wave crests) that pull carries the pose metres
+        along the weak direction."""
+        v = self.cfg.verification
+        fine = v.fine_correspondence_distance_m
+        if (v.fine_final_cost_ratio <= 0 or not 0 < fine < self.cfg.registration.max_correspondence_distance_m
+                or best.origin.endswith("+fine")):
+            return best
+        h = self._refine(f"{best.origin}+fine", best.reg.T_target_source, Ps, Pt, Pfit, surface, T_prior, C_dr, fine)
+        ok = (h.reg.converged and h.reg.num_inliers >= 6 and self._plausible(h) and h.fit.overlap >= self._min_overlap
+              and h.fit.cost <= v.fine_final_cost_ratio * best.fit.cost)
+        if not ok:
+            return best
+        hyps.append(h)
+        return h
+
     def _accept(self, s, t, best, hyps, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface) -> Verdict:
         cfg, v, cc = self.cfg, self.cfg.verification, self.cfg.consistency
+        best = self._finer(best, hyps, Ps, Pt, Pfit, surface, T_prior, C_dr)
         T = best.reg.T_target_source
         searched = best.origin.startswith(("correlation", "landscape"))  # the best of many peaks
         min_overlap = self._min_overlap
@@ -303,8 +323,9 @@ class PairVerifier:
         c_before = pair_consistency(A, transform_points(s.T_odom_submap, Ps), cc)
         c_after = pair_consistency(A, transform_points(t.T_odom_submap @ T_pub, Ps), cc)
         # the learned coarse pose (RANSAC + SVD) when there was one, even if GICP from DR fitted best
-        coarse = best.T_init if best.origin.startswith("ransac") else next(
-            (h.T_init for h in hyps if h.origin.startswith("ransac")), best.T_init)
+        root = next((h for h in hyps if h.origin == best.origin.removesuffix("+fine")), best)  # before its fine stage
+        coarse = root.T_init if root.origin.startswith("ransac") else next(
+            (h.T_init for h in hyps if h.origin.startswith("ransac")), root.T_init)
         lc = LoopClosure(source_id=s.id, target_id=t.id, source_stamp_ns=s.stamp_ns, target_stamp_ns=t.stamp_ns,
                          T_target_source=T_pub, covariance=info.covariance, num_matches=n_matches,
                          consistency_rms_before=c_before.rms, consistency_rms_after=c_after.rms,
@@ -430,7 +451,7 @@ class PairVerifier:
                             pool.append(h)
                         hyps.append(h)
         fine = v.fine_correspondence_distance_m
-        if refine and 0 < fine < self.cfg.registration.max_correspondence_distance_m:
+        if refine and 0 < fine < self.cfg.registration.max_correspondence_distance_m and not best.origin.endswith("+fine"):
             # GICP's wide correspondence radius pulls the source onto the target's edges (more overlap), and on
             # weakly constraining seabed (along sand-wave crests) that pull can carry it metres off; a pose that
             # does not hold once only close points pair up has a rival where it goes
