@@ -203,9 +203,8 @@ def test_on_a_noisy_flat_seabed_a_rival_that_fits_worse_beyond_chance_is_no_riva
     t = Submap(0, 10**9, T_t, 0, 0, Pt.astype(np.float32), 0.0)
     s = Submap(1, 2 * 10**9, E @ T_s, 0, 0, Ps.astype(np.float32), 3000.0)
     T_true = geo.inv(T_t) @ T_s
-    # with 50 GICP iterations the rival stays at its landscape minimum (with the default 150 it slides off it);
-    # the wide pose published as is (its fine stage moves the best pose and the rival with it)
-    ratio_only = verify(s, t, None, 8.0, gicp_iterations=50, ambiguity_min_z=0.0, fine_final_cost_ratio=0.0)
+    # with 50 GICP iterations the rival stays at its landscape minimum (with the default 150 it slides off it)
+    ratio_only = verify(s, t, None, 8.0, gicp_iterations=50, ambiguity_min_z=0.0)
     assert ratio_only.status == "ambiguous" and ratio_only.rival is not None
     assert ratio_only.rival.fit.cost < 1.5 * ratio_only.best.fit.cost
     assert np.linalg.norm(ratio_only.rival.reg.T_target_source[:2, 3] - T_true[:2, 3]) > 10.0
@@ -252,3 +251,72 @@ def test_where_gicp_goes_with_only_close_correspondences_is_a_rival(monkeypatch)
     assert run(2.0, 0.0)[0] is None  # it stayed: no distinct alternative
     rival, radii, _ = run(0.0, 6.0)
     assert rival is None and radii == []
+
+
+def test_coarse_to_fine_publishes_the_fine_pose_where_the_wide_radius_slid_along_sand_wave_crests():
+    """Two 100 m discs 170 m apart over sand waves whose crests run along the separation (as in
+    test_detection_registration): GICP at the wide 5 m radius from the true pose slides > 3 m towards more overlap;
+    ``_finer`` refines it again at fine_correspondence_distance_m (2 m) and takes that pose, back within 1 m of the
+    truth, keeping the wide one as a hypothesis; fine_final_cost_ratio 0 keeps the wide pose."""
+    from test_verification_registration import cloud
+    waves = lambda x, y: (1.5 * np.sin(2 * np.pi * (x + 4.0 * np.sin(2 * np.pi * y / 90.0)) / 25.0)  # noqa: E731
+                          + 0.15 * np.sin(x / 2.1 + y / 3.3))
+    rng = np.random.default_rng(0)
+    T_t, T_s = geo.make_T(t=[0.0, 0.0, -30.0]), geo.make_T(geo.rot_z(0.4), [0.0, 170.0, -30.0])
+    Pt, Ps = cloud(waves, rng, T_t), cloud(waves, rng, T_s)
+    T_true = geo.inv(T_t) @ T_s
+    Pfit, surface = Ps[::2], build_surface(Pt)
+    C = np.diag([100.0, 100.0, 1.0, 1e-4, 1e-4, np.radians(2.0) ** 2])
+    for ratio in (1.1, 0.0):
+        pv = PairVerifier(DetectionConfig(verification=VerificationConfig(fine_final_cost_ratio=ratio)))
+        pv._pair, pv._pair_points, pv._min_overlap, pv._distorted = None, None, 100, False
+        wide = pv._refine("dr", T_true, Ps, Pt, Pfit, surface, T_true, C)
+        assert geo.pose_error(wide.reg.T_target_source, T_true)[0] > 3.0
+        hyps = [wide]
+        best = pv._finer(wide, hyps, Ps, Pt, Pfit, surface, T_true, C)
+        if ratio == 0.0:
+            assert best is wide and hyps == [wide]
+            continue
+        assert best.origin == "dr+fine" and hyps == [wide, best]
+        assert geo.pose_error(best.reg.T_target_source, T_true)[0] < 1.0
+        assert best.fit.cost <= ratio * wide.fit.cost
+        assert pv._finer(best, hyps, Ps, Pt, Pfit, surface, T_true, C) is best  # a fine pose is not refined again
+
+
+def test_the_fine_stage_replaces_the_best_only_when_it_fits_about_as_well_converged_and_inside_the_dr_gate(
+        monkeypatch):
+    """Pure logic of ``_finer`` (scripted GICP): adopted when converged, DR-plausible, overlapping enough and within
+    fine_final_cost_ratio of the wide pose's cost; otherwise the wide pose stays the best. A '+fine' best gets no
+    second fine stage in the ambiguity test either."""
+    s, t, _, T_true = pair(ROUGH, (2.0, -1.0))
+    Ps, Pt = np.asarray(s.points, float), np.asarray(t.points, float)
+    Pfit, surface = Ps[::2], build_surface(Pt)
+    T_prior = geo.inv(t.T_odom_submap) @ s.T_odom_submap
+    C = np.diag([100.0, 100.0, 1.0, 1e-4, 1e-4, np.radians(1.0) ** 2])
+    pv = PairVerifier(DetectionConfig(verification=VerificationConfig(landscape_alternatives=0,
+                                                                      fine_final_cost_ratio=1.1)))
+    pv._pair, pv._pair_points, pv._min_overlap, pv._distorted = None, None, 400, False
+    wide = pv._refine("ransac0", T_true, Ps, Pt, Pfit, surface, T_prior, C)
+    real = pv._refine
+
+    def with_fine(cost_ratio=1.05, converged=True, d2=0.0, overlap=None):
+        def scripted(origin, T0, *a):
+            assert a[-1] == 2.0 and origin == "ransac0+fine"
+            h = real(origin, T0, *a)
+            fit = h.fit._replace(cost=cost_ratio * wide.fit.cost, overlap=overlap or h.fit.overlap)
+            return h._replace(reg=h.reg._replace(converged=converged), fit=fit, dr_d2=d2)
+        monkeypatch.setattr(pv, "_refine", scripted)
+        return pv._finer(wide, [wide], Ps, Pt, Pfit, surface, T_prior, C)
+
+    assert with_fine().origin == "ransac0+fine"
+    assert with_fine(cost_ratio=0.5).origin == "ransac0+fine"
+    assert with_fine(cost_ratio=1.2) is wide
+    assert with_fine(converged=False) is wide
+    assert with_fine(d2=pv.gate + 1.0) is wide
+    assert with_fine(overlap=399) is wide
+    fine = with_fine()
+    info = pv.information(surface, Pfit, fine.reg.T_target_source)
+    calls = []
+    monkeypatch.setattr(pv, "_refine", lambda *a: calls.append(a) or real(*a))
+    pv._rival(fine, [wide, fine], info, T_prior, C, Ps, Pt, Pfit, surface)
+    assert calls == []  # no fine stage of the fine pose

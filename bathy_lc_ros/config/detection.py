@@ -197,13 +197,15 @@ class VerificationConfig:
                                                   "edges had carried along a weak direction). Measured (SIMULATION, "
                                                   "sand waves seed 2): a closure 8.6 m / 3.2 deg off went back to "
                                                   "1.2 m / 0.2 deg of the truth at 2 m. 0 = off")
-    fine_final_cost_ratio: float = param(1.1, min=0.0, help="the best pose is replaced by its GICP at "
-                                         "fine_correspondence_distance_m (coarse-to-fine) when that converges, "
-                                         "passes the DR gate, overlaps enough and fits within this times the wide "
-                                         "pose's cost; the wide pose stays a hypothesis (a rival where it is "
-                                         "distinct). Measured (SIMULATION, glacial seed 1, 77 verified pairs): "
-                                         "median error 2.82 -> 0.81 m, within 2 m 30 -> 55, every fine cost within "
-                                         "1.08x. 0 = off (the fine stage only tests ambiguity)")
+    fine_final_cost_ratio: float = param(0.0, min=0.0, help="coarse to fine, off by default (0: the fine stage "
+                                         "only tests ambiguity): > 0 replaces the best pose by its GICP at "
+                                         "fine_correspondence_distance_m when that converges, passes the DR gate, "
+                                         "overlaps enough and fits within this times the wide pose's cost (1.1 "
+                                         "measured); the wide pose stays a hypothesis (a rival where distinct). "
+                                         "Measured (SIMULATION, 1.1, 15 runs, docs/verification.md): glacial kept "
+                                         "closures within 2 m 57/70 -> 63/67, recall 0.81/0.44/0.53 -> "
+                                         "0.81/0.53/0.62, but the corrected ATE worse on 8 of 15 runs (flat seed 1 "
+                                         "1.4 -> 6.4 m)")
     correlation_hypotheses: int = param(2, min=0, max=10, help="when no learned or DR hypothesis verified: GICP "
                                         "from this many more, the best peaks of a terrain-correlation search over "
                                         "the DR uncertainty (shifts within the landscape reach, turns within 3 "

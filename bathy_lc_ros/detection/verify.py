@@ -93,6 +93,7 @@ class PairVerifier:
         self.time_s = time_s if time_s is not None else {}
         self._pair, self._distorted = None, False  # per pair: GICP's prepared clouds, the gate in use
         self._pair_points = None  # per pair: the (source, target) submaps' points arrays
+        self._fine_tried = (None, None)  # per pair: (a best pose, its fine stage that _finer did not take)
         self._clouds = PreparedClouds(cfg.registration)  # each submap prepared for GICP once, whatever the pairs
 
     def _t(self, key: str, t0: float) -> None:
@@ -172,6 +173,7 @@ class PairVerifier:
         T_prior = inv(t.T_odom_submap) @ s.T_odom_submap
         Ps, Pt = np.asarray(s.points, dtype=float), np.asarray(t.points, dtype=float)
         self._pair, self._distorted, self._pair_points = None, False, (s.points, t.points)
+        self._fine_tried = (None, None)
         Pfit = Ps[::2]
         self._min_overlap = max(int(v.min_overlap_fraction * len(Pfit)), 12)
         inits, coarse_status = self._coarse(s, t, m, T_prior)
@@ -266,6 +268,7 @@ class PairVerifier:
         ok = (h.reg.converged and h.reg.num_inliers >= 6 and self._plausible(h) and h.fit.overlap >= self._min_overlap
               and h.fit.cost <= v.fine_final_cost_ratio * best.fit.cost)
         if not ok:
+            self._fine_tried = (best, h._replace(origin="fine"))  # the ambiguity test's fine stage of this best
             return best
         hyps.append(h)
         return h
@@ -455,7 +458,9 @@ class PairVerifier:
             # GICP's wide correspondence radius pulls the source onto the target's edges (more overlap), and on
             # weakly constraining seabed (along sand-wave crests) that pull can carry it metres off; a pose that
             # does not hold once only close points pair up has a rival where it goes
-            h = self._refine("fine", best.reg.T_target_source, Ps, Pt, Pfit, surface, T_prior, C_dr, fine)
+            tried, h = self._fine_tried
+            if tried is not best:
+                h = self._refine("fine", best.reg.T_target_source, Ps, Pt, Pfit, surface, T_prior, C_dr, fine)
             if candidate(h):
                 pool.append(h)
             hyps.append(h)

@@ -127,6 +127,7 @@
         landscape_max_shift_m: 100.0
         landscape_alternatives: 4
         fine_correspondence_distance_m: 2.0
+        fine_final_cost_ratio: 0.0
         correlation_hypotheses: 2
         correlation_min_contrast: 3.0
         correlation_min_fit_overlap: 0.2
