@@ -306,6 +306,7 @@ def test_the_fine_stage_replaces_the_best_only_when_it_fits_about_as_well_conver
             fit = h.fit._replace(cost=cost_ratio * wide.fit.cost, overlap=overlap or h.fit.overlap)
             return h._replace(reg=h.reg._replace(converged=converged), fit=fit, dr_d2=d2)
         monkeypatch.setattr(pv, "_refine", scripted)
+        pv._fine_tried = (None, None)  # a new script: not the fine stage computed for the last one
         return pv._finer(wide, [wide], Ps, Pt, Pfit, surface, T_prior, C)
 
     assert with_fine().origin == "ransac0+fine"

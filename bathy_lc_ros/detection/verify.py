@@ -93,7 +93,7 @@ class PairVerifier:
         self.time_s = time_s if time_s is not None else {}
         self._pair, self._distorted = None, False  # per pair: GICP's prepared clouds, the gate in use
         self._pair_points = None  # per pair: the (source, target) submaps' points arrays
-        self._fine_tried = (None, None)  # per pair: (a best pose, its fine stage that _finer did not take)
+        self._fine_tried = (None, None)  # per pair: (a best pose, its fine stage: _fine_stage)
         self._clouds = PreparedClouds(cfg.registration)  # each submap prepared for GICP once, whatever the pairs
 
     def _t(self, key: str, t0: float) -> None:
@@ -260,17 +260,29 @@ class PairVerifier:
         it: on weakly constraining seabed (glacial lineations, sand-wave crests) that pull carries the pose metres
         along the weak direction."""
         v = self.cfg.verification
-        fine = v.fine_correspondence_distance_m
-        if (v.fine_final_cost_ratio <= 0 or not 0 < fine < self.cfg.registration.max_correspondence_distance_m
-                or best.origin.endswith("+fine")):
+        if v.fine_final_cost_ratio <= 0 or not self._fine_radius() or best.origin.endswith("+fine"):
             return best
-        h = self._refine(f"{best.origin}+fine", best.reg.T_target_source, Ps, Pt, Pfit, surface, T_prior, C_dr, fine)
+        h = self._fine_stage(best, Ps, Pt, Pfit, surface, T_prior, C_dr)
         ok = (h.reg.converged and h.reg.num_inliers >= 6 and self._plausible(h) and h.fit.overlap >= self._min_overlap
               and h.fit.cost <= v.fine_final_cost_ratio * best.fit.cost)
         if not ok:
-            self._fine_tried = (best, h._replace(origin="fine"))  # the ambiguity test's fine stage of this best
             return best
         hyps.append(h)
+        return h
+
+    def _fine_radius(self) -> float:
+        """fine_correspondence_distance_m where the fine stage is on (0 < it < GICP's radius), else 0."""
+        fine = self.cfg.verification.fine_correspondence_distance_m
+        return fine if 0 < fine < self.cfg.registration.max_correspondence_distance_m else 0.0
+
+    def _fine_stage(self, best: Hypothesis, Ps, Pt, Pfit, surface, T_prior, C_dr) -> Hypothesis:
+        """GICP again from ``best`` at :meth:`_fine_radius` (origin '<origin>+fine'), once per best pose of a pair:
+        :meth:`_finer` and the ambiguity test (:meth:`_rival`) share it."""
+        tried, h = self._fine_tried
+        if tried is not best:
+            h = self._refine(f"{best.origin}+fine", best.reg.T_target_source, Ps, Pt, Pfit, surface, T_prior, C_dr,
+                             self._fine_radius())
+            self._fine_tried = (best, h)
         return h
 
     def _accept(self, s, t, best, hyps, n_matches, T_prior, C_dr, Ps, Pt, Pfit, surface) -> Verdict:
@@ -453,14 +465,11 @@ class PairVerifier:
                         if candidate(h):
                             pool.append(h)
                         hyps.append(h)
-        fine = v.fine_correspondence_distance_m
-        if refine and 0 < fine < self.cfg.registration.max_correspondence_distance_m and not best.origin.endswith("+fine"):
+        if refine and self._fine_radius() and not best.origin.endswith("+fine"):
             # GICP's wide correspondence radius pulls the source onto the target's edges (more overlap), and on
             # weakly constraining seabed (along sand-wave crests) that pull can carry it metres off; a pose that
             # does not hold once only close points pair up has a rival where it goes
-            tried, h = self._fine_tried
-            if tried is not best:
-                h = self._refine("fine", best.reg.T_target_source, Ps, Pt, Pfit, surface, T_prior, C_dr, fine)
+            h = self._fine_stage(best, Ps, Pt, Pfit, surface, T_prior, C_dr)._replace(origin="fine")
             if candidate(h):
                 pool.append(h)
             hyps.append(h)
