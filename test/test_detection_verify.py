@@ -321,3 +321,46 @@ def test_the_fine_stage_replaces_the_best_only_when_it_fits_about_as_well_conver
     monkeypatch.setattr(pv, "_refine", lambda *a: calls.append(a) or real(*a))
     pv._rival(fine, [wide, fine], info, T_prior, C, Ps, Pt, Pfit, surface)
     assert calls == []  # no fine stage of the fine pose
+
+
+def distort(P, shear_rad, stretch):
+    """Submap points (N, 3) as DR builds them under a course bias ``shear_rad`` and a DVL scale error ``stretch``:
+    (x, y) -> (x (1 + k), y + b x (1 + k)), x forward (the inverse of verification/refine.py's undistort)."""
+    P = np.array(P, dtype=float, copy=True)
+    P[:, 0] *= 1.0 + stretch
+    P[:, 1] += shear_rad * P[:, 0]
+    return P
+
+
+def test_distortion_refinement_only_where_the_distortion_stands_out():
+    """A 2 deg course bias and a 2 % DVL scale error distort both submaps of a crossing pair: the refinement (and
+    GICP between the undistorted submaps) publishes a pose nearer the truth than the rigid fit, with its
+    (shear, stretch) for the back-end. The same pair undistorted: its (shear, stretch) do not stand out of their
+    noise, and the rigid fit is published as it is (with distortion_min_mahalanobis2 0 it was moved)."""
+    s, t, m, T_true = pair(ROUGH, (8.0, -5.0))
+    b, k = np.radians(2.0), 0.02
+    s_d = replace(s, points=distort(s.points, b, k).astype(np.float32))
+    t_d = replace(t, points=distort(t.points, b, k).astype(np.float32))
+    v = verify(s_d, t_d, m, 15.0)
+    assert v.status == "closure", v.status
+    rigid = geo.pose_error(v.best.reg.T_target_source, T_true)
+    published = geo.pose_error(v.closure.T_target_source, T_true)
+    assert rigid[0] > 1.0 and published[0] < 0.2 and published[1] < 0.2, (rigid, published)
+    assert v.closure.distortion is not None and abs(np.degrees(v.closure.distortion[0]) - 2.0) < 0.5
+
+    clean = verify(s, t, m, 15.0)
+    assert clean.status == "closure" and clean.closure.distortion is None
+    np.testing.assert_array_equal(clean.closure.T_target_source, clean.best.reg.T_target_source)
+    always = verify(s, t, m, 15.0, distortion_min_mahalanobis2=0.0)
+    assert not np.allclose(always.closure.T_target_source, always.best.reg.T_target_source)
+
+
+def test_distortion_stands_out_only_beyond_its_noise():
+    """Pure logic: (shear, stretch) stand out when their Mahalanobis^2 exceeds the threshold; an unobserved
+    measurement (no covariance) never does, unless the threshold is 0 (always)."""
+    from bathy_lc_ros.detection.verify import _stands_out
+    cov = np.diag([0.01 ** 2, 0.005 ** 2])
+    assert _stands_out(np.array([0.03, 0.0]), cov, 4.0)  # 3 sigma: 9 > 4
+    assert not _stands_out(np.array([0.01, 0.005]), cov, 4.0)  # 1 + 1 = 2
+    assert not _stands_out(np.array([1.0, 1.0]), None, 4.0)
+    assert _stands_out(np.array([0.0, 0.0]), None, 0.0)

@@ -66,6 +66,14 @@ class Verdict(NamedTuple):
     landscape_ratio: float = float("nan")  # best plausible distinct landscape minimum / the cost at the best pose
 
 
+def _stands_out(d: np.ndarray, cov: np.ndarray | None, min_m2: float) -> bool:
+    """Do the measured (shear, stretch) ``d`` differ from none by more than ``min_m2`` (Mahalanobis^2 under ``cov``,
+    None = not observed)? ``min_m2`` 0: always."""
+    if min_m2 <= 0:
+        return True
+    return cov is not None and mahalanobis2(d, cov) > min_m2
+
+
 def _close(A: np.ndarray, B: np.ndarray, m: float = 1.0, deg: float = 1.0) -> bool:
     return bool(np.linalg.norm(A[:3, 3] - B[:3, 3]) < m and rotation_angle_deg(A, B) < deg)
 
@@ -270,6 +278,20 @@ class PairVerifier:
         hyps.append(h)
         return h
 
+    def _polish(self, T_ref: np.ndarray, shear: float, stretch: float, Ps, Pt, surf_u: Surface,
+                Pfit_u: np.ndarray) -> np.ndarray:
+        """GICP between the undistorted submaps from the refinement's pose ``T_ref`` at :meth:`_fine_radius`; its
+        pose where it converges and fits the undistorted surface no worse, else ``T_ref``."""
+        v = self.cfg.verification
+        src, tgt = self._pair_points if self._pair_points is not None else (Ps, Pt)
+        pair = GicpPair(undistort(src, shear, stretch), undistort(tgt, shear, stretch), self.cfg.registration)
+        reg = pair.align(T_ref, self._fine_radius(), full=False)
+        if not reg.converged:
+            return T_ref
+        before = fit_score(surf_u, Pfit_u, T_ref, v.fit_tau_m, v.fit_max_dist_m)
+        after = fit_score(surf_u, Pfit_u, reg.T_target_source, v.fit_tau_m, v.fit_max_dist_m)
+        return reg.T_target_source if after.overlap >= 12 and after.cost <= before.cost else T_ref
+
     def _fine_radius(self) -> float:
         """fine_correspondence_distance_m where the fine stage is on (0 < it < GICP's radius), else 0."""
         fine = self.cfg.verification.fine_correspondence_distance_m
@@ -308,15 +330,19 @@ class PairVerifier:
             k = v.distortion_max_sigmas
             within_prior = (abs(rf.shear) <= k * self.distortion_sigmas[0]
                             and abs(rf.stretch) <= k * self.distortion_sigmas[1])  # else it fits something else
+            measured = np.array([rf.shear, rf.stretch])
+            measured_cov = None if rf.distortion_cov is None else rf.distortion_cov * v.distortion_sigma_scale ** 2
             if (rf.inliers >= 12 and np.isfinite(rf.rms) and rf.rms <= 1.05 * best.fit.rms and within_prior
-                    and mahalanobis2(se3_delta(T_prior, rf.T_target_source), self._gate_cov(
-                        C_dr, best.fit.centroid)) <= self.gate):  # it undoes (some of) the distortion
-                T_pub, dist = rf.T_target_source, self.distortion_sigmas
-                surf_pub = build_surface(undistort(surface.points, rf.shear, rf.stretch))
-                Pfit_pub = undistort(Pfit, rf.shear, rf.stretch)
-                if rf.distortion_cov is not None:  # a measurement of the DR bias for the back-end
-                    distortion = np.array([rf.shear, rf.stretch])
-                    distortion_cov = rf.distortion_cov * v.distortion_sigma_scale ** 2
+                    and _stands_out(measured, measured_cov, v.distortion_min_mahalanobis2)):
+                T_ref = rf.T_target_source
+                surf_u = build_surface(undistort(surface.points, rf.shear, rf.stretch))
+                Pfit_u = undistort(Pfit, rf.shear, rf.stretch)
+                if v.distortion_polish and self._fine_radius():
+                    T_ref = self._polish(T_ref, rf.shear, rf.stretch, Ps, Pt, surf_u, Pfit_u)
+                if mahalanobis2(se3_delta(T_prior, T_ref), self._gate_cov(C_dr, best.fit.centroid)) <= self.gate:
+                    T_pub, dist, surf_pub, Pfit_pub = T_ref, self.distortion_sigmas, surf_u, Pfit_u
+                    if measured_cov is not None:  # a measurement of the DR bias for the back-end
+                        distortion, distortion_cov = measured, measured_cov
             self._t("refine", t0)
         model_error = self.model_error
         if mahalanobis2(se3_delta(T_prior, T_pub), C_dr) > self.gate:
