@@ -341,17 +341,18 @@ def test_distortion_refinement_only_where_the_distortion_stands_out():
     b, k = np.radians(2.0), 0.02
     s_d = replace(s, points=distort(s.points, b, k).astype(np.float32))
     t_d = replace(t, points=distort(t.points, b, k).astype(np.float32))
-    v = verify(s_d, t_d, m, 15.0)
+    gated = dict(distortion_min_mahalanobis2=4.0, distortion_polish=True)
+    v = verify(s_d, t_d, m, 15.0, **gated)
     assert v.status == "closure", v.status
     rigid = geo.pose_error(v.best.reg.T_target_source, T_true)
     published = geo.pose_error(v.closure.T_target_source, T_true)
     assert rigid[0] > 1.0 and published[0] < 0.2 and published[1] < 0.2, (rigid, published)
     assert v.closure.distortion is not None and abs(np.degrees(v.closure.distortion[0]) - 2.0) < 0.5
 
-    clean = verify(s, t, m, 15.0)
+    clean = verify(s, t, m, 15.0, **gated)
     assert clean.status == "closure" and clean.closure.distortion is None
     np.testing.assert_array_equal(clean.closure.T_target_source, clean.best.reg.T_target_source)
-    always = verify(s, t, m, 15.0, distortion_min_mahalanobis2=0.0)
+    always = verify(s, t, m, 15.0, distortion_min_mahalanobis2=0.0, distortion_polish=False)
     assert not np.allclose(always.closure.T_target_source, always.best.reg.T_target_source)
 
 

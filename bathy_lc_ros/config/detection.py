@@ -301,17 +301,20 @@ class VerificationConfig:
                                          "(SIMULATION, weak_nav: 5x the drift the model assumes): right ones at "
                                          "3.0-3.2 sigma of stretch; the current-sheared pair of "
                                          "test_detection_verify at 22")
-    distortion_min_mahalanobis2: float = param(4.0, min=0.0, help="the refinement is used only where the (shear, "
-                                               "stretch) it measures stand out of their data covariance (times "
-                                               "distortion_sigma_scale^2) by more than this Mahalanobis^2 (0 = "
-                                               "wherever it fits): elsewhere their noise moves the pose more than "
-                                               "the distortion it undoes. Measured (SIMULATION, low_relief seed 1, "
-                                               "34 closures, median 1.1): mean error 0.41 m rigid, 0.72 m refined, "
-                                               "0.43 m at 4; weak_nav seed 2 (median 187) unchanged")
-    distortion_polish: bool = param(True, help="after a refinement is used, GICP between the two undistorted "
-                                    "submaps from its pose at fine_correspondence_distance_m (its point-to-plane "
-                                    "Gauss-Newton is rough along weak directions); kept when it converges and "
-                                    "fits no worse")
+    distortion_min_mahalanobis2: float = param(0.0, min=0.0, help="> 0: the refinement is used only where the "
+                                               "(shear, stretch) it measures stand out of their data covariance "
+                                               "(times distortion_sigma_scale^2) by more than this Mahalanobis^2; "
+                                               "0 (default) = wherever it fits. Measured (SIMULATION, "
+                                               "bench/distortion_refinement.py, 7 runs): on low relief, flat and "
+                                               "real_dem (median 1.1-1.8) the refinement moved closures from 0.41 "
+                                               "to 0.71-0.85 m mean error and 4 with polish put them back at "
+                                               "0.41-0.43 m; weak_nav (median 187) unchanged; but with "
+                                               "fine_final_cost_ratio 1.1 the corrected ATE got worse on 8 of 11 "
+                                               "runs (results/distortion_gate), so off by default")
+    distortion_polish: bool = param(False, help="after a refinement is used, GICP between the two undistorted "
+                                    "submaps from its pose at fine_correspondence_distance_m (the refinement's "
+                                    "point-to-plane Gauss-Newton is rough along weak directions); kept where it "
+                                    "converges and fits no worse. Off by default (results/distortion_gate)")
     distortion_sigma_scale: float = param(3.0, min=1.0, max=100.0, help="the (shear, stretch) a refinement "
                                           "measures goes to the back-end (backend.distortion_bias) with its data "
                                           "covariance's sigmas times this: point-to-plane residuals are correlated "

@@ -156,6 +156,8 @@
         distortion_refine: true
         distortion_prior_factor: 2.0
         distortion_max_sigmas: 5.0
+        distortion_min_mahalanobis2: 0.0
+        distortion_polish: false
         distortion_sigma_scale: 3.0
         information_normals_k: 0
         cluster_m: 10.0
