@@ -188,7 +188,8 @@ def test_on_a_noisy_flat_seabed_a_rival_that_fits_worse_beyond_chance_is_no_riva
     """The flat family's seabed (decimetre micro-relief, simulated terrain) under 0.15 m MBES noise: every pose's
     fit cost is mostly noise, so a landscape minimum 10+ m away fits within 1.41 x the best cost, inside the 1.5
     ratio; over the points both overlap it fits worse by 7.5 standard errors (ambiguity_min_z: 5), so the true
-    closure is published (and stays ambiguous on the ratio alone)."""
+    closure is published (and stays ambiguous on the ratio alone). The wide pose is the one published here
+    (fine_final_cost_ratio 0); with the default coarse to fine the fine pose is, and it is correct too."""
     from bathy_lc_ros.config.sim import TerrainConfig
     from bathy_lc_ros.sim.terrain import generate_terrain
     from test_verification_registration import cloud
@@ -204,17 +205,18 @@ def test_on_a_noisy_flat_seabed_a_rival_that_fits_worse_beyond_chance_is_no_riva
     s = Submap(1, 2 * 10**9, E @ T_s, 0, 0, Ps.astype(np.float32), 3000.0)
     T_true = geo.inv(T_t) @ T_s
     # with 50 GICP iterations the rival stays at its landscape minimum (with the default 150 it slides off it)
-    ratio_only = verify(s, t, None, 8.0, gicp_iterations=50, ambiguity_min_z=0.0)
+    wide = dict(fine_final_cost_ratio=0.0)
+    ratio_only = verify(s, t, None, 8.0, gicp_iterations=50, ambiguity_min_z=0.0, **wide)
     assert ratio_only.status == "ambiguous" and ratio_only.rival is not None
     assert ratio_only.rival.fit.cost < 1.5 * ratio_only.best.fit.cost
     assert np.linalg.norm(ratio_only.rival.reg.T_target_source[:2, 3] - T_true[:2, 3]) > 10.0
-    assert verify(s, t, None, 8.0, ambiguity_min_z=0.0).status == "closure"  # 150: no rival within the ratio
-    v = verify(s, t, None, 8.0, gicp_iterations=50)
-    assert v.status == "closure", v.status
-    err_m, err_deg = geo.pose_error(v.closure.T_target_source, T_true)
-    assert err_m < 2.0 and err_deg < 1.0  # the project's "correct": 2 m / 2 deg
-    delta = geo.se3_delta(v.closure.T_target_source, T_true)
-    assert delta @ np.linalg.solve(v.closure.covariance, delta) < 12.6  # chi2(6) 95 %: a covariance that says so
+    assert verify(s, t, None, 8.0, ambiguity_min_z=0.0, **wide).status == "closure"  # 150: no rival within it
+    for v in (verify(s, t, None, 8.0, gicp_iterations=50, **wide), verify(s, t, None, 8.0)):
+        assert v.status == "closure", v.status
+        err_m, err_deg = geo.pose_error(v.closure.T_target_source, T_true)
+        assert err_m < 2.0 and err_deg < 1.0  # the project's "correct": 2 m / 2 deg
+        delta = geo.se3_delta(v.closure.T_target_source, T_true)
+        assert delta @ np.linalg.solve(v.closure.covariance, delta) < 12.6  # chi2(6) 95 %: a covariance that says so
 
 
 def test_where_gicp_goes_with_only_close_correspondences_is_a_rival(monkeypatch):

@@ -127,7 +127,7 @@
         landscape_max_shift_m: 100.0
         landscape_alternatives: 4
         fine_correspondence_distance_m: 2.0
-        fine_final_cost_ratio: 0.0
+        fine_final_cost_ratio: 1.1
         correlation_hypotheses: 2
         correlation_min_contrast: 3.0
         correlation_min_fit_overlap: 0.2
@@ -156,8 +156,8 @@
         distortion_refine: true
         distortion_prior_factor: 2.0
         distortion_max_sigmas: 5.0
-        distortion_min_mahalanobis2: 0.0
-        distortion_polish: false
+        distortion_min_mahalanobis2: 4.0
+        distortion_polish: true
         distortion_sigma_scale: 3.0
         information_normals_k: 0
         cluster_m: 10.0
