@@ -204,8 +204,8 @@ class VerificationConfig:
                                          "stage only tests ambiguity. Measured (SIMULATION, with "
                                          "distortion_min_mahalanobis2 4 and distortion_polish, results/"
                                          "distortion_gate): held-out seeds 3-4 of glacial, low relief and real_dem, "
-                                         "kept closures within 2 m 128/144 -> 143/151, gross 3 -> 0, recall up on "
-                                         "all 6; the corrected ATE worse on 4 of 6 (27.1 -> 32.7 m summed)")
+                                         "kept closures within 2 m 128/144 -> 142/151, gross 3 -> 0, recall up on "
+                                         "5 of 6; the corrected ATE worse on 5 of 6 (27.1 -> 35.3 m summed)")
     correlation_hypotheses: int = param(2, min=0, max=10, help="when no learned or DR hypothesis verified: GICP "
                                         "from this many more, the best peaks of a terrain-correlation search over "
                                         "the DR uncertainty (shifts within the landscape reach, turns within 3 "
