@@ -65,6 +65,6 @@ class LoopClosure:
     T_target_source_coarse: np.ndarray | None = None  # after SVD/RANSAC, before GICP
     target_map: str = ""  # "": the target is a submap of this mission; else the prior map it belongs to
     # the along-track (shear rad, stretch) DR put into both submaps (verification/refine.py): a measurement of the
-    # DR course bias and scale error, with its (2, 2) covariance; None when the pose was not refined with it
+    # DR course bias and scale error, with its (2, 2) covariance; None when not measured (or not usable)
     distortion: np.ndarray | None = None
     distortion_covariance: np.ndarray | None = None

@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>bathy_lc_msgs</name>
-  <version>0.2.0</version>
+  <version>0.3.0</version>
   <description>Messages of bathy_lc_ros: bathymetric submaps and loop-closure constraints.</description>
   <maintainer email="maintainers@bathy-lc.org">bathy_lc_ros maintainers</maintainer>
   <license>BSD-3-Clause</license>

@@ -14,6 +14,7 @@ from bathy_lc_ros.types import LoopClosure, Trajectory
 
 NS = 1_000_000_000
 SPACING, PER_LAP = 25, 32  # submap every 25 m on a 200 m square
+WALK = BackendConfig(dr_residual_fraction=1.0)  # the DR factors' random walk = the drift model's, as without a bias
 CLOSURE_COV = np.diag([0.1 ** 2, 0.1 ** 2, 0.05 ** 2] + [np.radians(0.2) ** 2] * 3)
 
 
@@ -170,7 +171,7 @@ def test_closure_with_tight_x_loose_y_corrects_only_x():
 
 
 def test_marginal_covariance_order_and_growth():
-    pg, walk = PoseGraph(), PoseGraph(BackendConfig(dr_bias=False))
+    pg, walk = PoseGraph(WALK), PoseGraph(BackendConfig(dr_bias=False))
     for k in range(5):
         for g in (pg, walk):
             g.add_submap(k, k * NS, geo.make_T(t=[25.0 * k, 0.0, 0.0]), travelled_m=25.0 * k)
@@ -184,7 +185,7 @@ def test_marginal_covariance_order_and_growth():
     assert m4[1, 1] > m4[0, 0]  # cross-track also gets the yaw drift
     # with the DR bias (defaults: scale 1 %, course 1 deg, drift 0.02 m/s) over 100 m and 4 s, first order
     b = pg.marginal_covariance(4)
-    c = BackendConfig()
+    c = WALK
     np.testing.assert_allclose(b[0, 0], m4[0, 0] + (c.dr_bias_scale_sigma * 100.0) ** 2
                                + (c.dr_bias_drift_sigma_mps * 4.0) ** 2, rtol=1e-3)
     np.testing.assert_allclose(b[1, 1], m4[1, 1] + (np.radians(c.dr_bias_course_sigma_deg) * 100.0) ** 2
@@ -216,7 +217,7 @@ def test_submap_input_validation():
 
 
 def test_degenerate_closures_rejected_graph_stays_usable(caplog):
-    pg = PoseGraph(BackendConfig(robust_kernel="none"))
+    pg = PoseGraph(BackendConfig(robust_kernel="none", dr_residual_fraction=1.0))  # the known answer's DR
     for k in range(4):
         pg.add_submap(k, k * NS, geo.make_T(t=[10.0 * k, 0.0, 0.0]))
     before = pg.optimized_poses()
@@ -273,7 +274,7 @@ class _FailingISAM:
 
 def test_isam_failure_drops_factor_and_rebuilds(caplog):
     def build():
-        pg = PoseGraph()
+        pg = PoseGraph(WALK)  # DR loose enough for a closure 5 m off to reach iSAM2
         for k in range(4):
             pg.add_submap(k, k * NS, geo.make_T(t=[10.0 * k, 0.0, 0.0]))
         return pg

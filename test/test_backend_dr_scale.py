@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -58,14 +59,17 @@ def run(sq, closures, cfg: BackendConfig | None = None, drift: DriftConfig | Non
 
 @pytest.mark.parametrize("seed,shift_m", [(1, 0.0), (2, 0.5)])
 def test_closures_a_metre_off_no_longer_bend_a_dr_better_than_them(seed, shift_m):
-    """DR far better than the drift model, closures ~0.6 m off: with the model's loose DR (and the DR bias free
-    under priors as loose) the map ends worse than DR; with the learned scale it ends within 0.2 m of DR."""
+    """DR far better than the drift model, closures ~0.6 m off: with the model's loose DR (its whole random walk in
+    the DR factors, and the DR bias free under priors as loose) the map ends worse than DR; with the learned scale
+    it ends within 0.2 m of DR. (The default's DR factors carry a tenth of the walk, backend.dr_residual_fraction:
+    within 0.2 m of DR here without learning.)"""
     sq = good_dr_square(seed)
     lcs = closures_with_errors(sq, seed, shift_m=shift_m)
     T_true, T_dr, idx = sq[1], sq[2], sq[3]
     ate_dr = ate(T_dr[idx], T_true[idx])
-    default = run(sq, lcs, MODEL)
-    learned = run(sq, lcs, LEARN)
+    default = run(sq, lcs, replace(MODEL, dr_residual_fraction=1.0))
+    learned = run(sq, lcs, replace(LEARN, dr_residual_fraction=1.0))
+    assert ate(as_array(run(sq, lcs, MODEL).optimized_poses()), T_true[idx]) < ate_dr + 0.2
     ate_model = ate(as_array(default.optimized_poses()), T_true[idx])
     ate_learned = ate(as_array(learned.optimized_poses()), T_true[idx])
     assert ate_model > ate_dr + 0.2  # the failure it fixes (0.92-2.40 m vs DR 0.61-0.71 m)

@@ -90,13 +90,18 @@ def test_wrong_group_rejected_in_either_order(scaled_sim, correct_only, order, c
 
 
 def test_wrong_group_without_selection_ruins_the_map(scaled_sim, correct_only):
-    """The failure this guards against: robust kernel only, the wrong group first → several times DR's ATE."""
+    """The failure this guards against: robust kernel only, the wrong group first → several times DR's ATE (with
+    the DR factors' whole random walk; with a tenth of it, the default's dr_residual_fraction, the Cauchy kernel
+    alone keeps the map near the correct closures' one: 5.48 vs 5.44 m, DR 8.36 m)."""
     _, T_true, T_dr, idx = scaled_sim
-    pg = run_wrong_group(scaled_sim, BackendConfig(pcm=False, gate=False), "wrong_first")
+    pg = run_wrong_group(scaled_sim, BackendConfig(pcm=False, gate=False, dr_residual_fraction=1.0), "wrong_first")
     ate_dr, ate_pg = ate(T_dr[idx], T_true[idx]), ate(as_array(pg.optimized_poses()), T_true[idx])
     print(f"no selection, wrong group first: ATE {ate_pg:.2f} m vs DR {ate_dr:.2f} m")
     assert all(pg.closure_status()[w] == "kept" for w in WRONG)
     assert ate_pg > 3 * ate_dr
+    stiff = run_wrong_group(scaled_sim, BackendConfig(pcm=False, gate=False), "wrong_first")
+    ate_ok = ate(as_array(correct_only.optimized_poses()), T_true[idx])
+    assert ate(as_array(stiff.optimized_poses()), T_true[idx]) < min(1.1 * ate_ok, ate_dr)
 
 
 def test_clique_switch_removes_the_wrong_factors_and_reports_it(scaled_sim):
@@ -314,7 +319,9 @@ def _out_and_back(cfg, n_closures=6):
 
 @pytest.mark.parametrize("pcm", [False, True])
 def test_gate_rejects_a_contradiction_and_accepts_within_uncertainty(pcm):
-    pg, Z = _out_and_back(BackendConfig(pcm=pcm))
+    """With the DR factors' whole random walk (the closures then inform the relative pose far beyond DR; with a
+    tenth of it the bias prior's share is as large after the closures as before, and PCM is the check)."""
+    pg, Z = _out_and_back(BackendConfig(pcm=pcm, dr_residual_fraction=1.0))
     assert not pg.add_loop_closure(Z(17, 3, dx=3.0))  # 3 m along-track where the estimate knows it to cm
     assert pg.closure_status()[(17, 3)] == ("pcm_inconsistent" if pcm else "inconsistent_with_graph")
     assert pg.last_changes == ((), ())

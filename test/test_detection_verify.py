@@ -338,7 +338,8 @@ def test_distortion_refinement_only_where_the_distortion_stands_out():
     """A 2 deg course bias and a 2 % DVL scale error distort both submaps of a crossing pair: the refinement (and
     GICP between the undistorted submaps) publishes a pose nearer the truth than the rigid fit, with its
     (shear, stretch) for the back-end. The same pair undistorted: its (shear, stretch) do not stand out of their
-    noise, and the rigid fit is published as it is (with distortion_min_mahalanobis2 0 it was moved)."""
+    noise, and the rigid fit is published as it is (with distortion_min_mahalanobis2 0 it was moved), with its
+    measurement of about no distortion for the back-end."""
     s, t, m, T_true = pair(ROUGH, (8.0, -5.0))
     b, k = np.radians(2.0), 0.02
     s_d = replace(s, points=distort(s.points, b, k).astype(np.float32))
@@ -352,8 +353,11 @@ def test_distortion_refinement_only_where_the_distortion_stands_out():
     assert v.closure.distortion is not None and abs(np.degrees(v.closure.distortion[0]) - 2.0) < 0.5
 
     clean = verify(s, t, m, 15.0, **gated)
-    assert clean.status == "closure" and clean.closure.distortion is None
+    assert clean.status == "closure"
     np.testing.assert_array_equal(clean.closure.T_target_source, clean.best.reg.T_target_source)
+    # its measurement still goes to the back-end (a course bias of about none), within its noise
+    d, C = clean.closure.distortion, clean.closure.distortion_covariance
+    assert d is not None and float(d @ np.linalg.solve(C, d)) <= 4.0 and abs(np.degrees(d[0])) < 0.5, (d, C)
     always = verify(s, t, m, 15.0, distortion_min_mahalanobis2=0.0, distortion_polish=False)
     assert not np.allclose(always.closure.T_target_source, always.best.reg.T_target_source)
 

@@ -145,7 +145,7 @@ def test_bias_factors_get_isam2s_values_without_a_copy():
 
 
 def test_bias_relative_covariance_matches_the_graph_marginals():
-    cfg = BackendConfig()
+    cfg = BackendConfig(dr_residual_fraction=1.0)  # the random walk as the walk-only graph's
     pg = PoseGraph(cfg)
     T = [geo.make_T(geo.rot_z(0.4), [0.0, 0.0, 0.0]), geo.make_T(geo.rot_z(0.4), [300.0, 200.0, 0.0])]
     for k in range(2):
@@ -240,8 +240,9 @@ def test_a_smaller_residual_random_walk_lets_the_bias_explain_the_drift():
     (``dr_residual_fraction``), the random walk no longer takes part of the discrepancy: the bias estimate reaches
     the true drift and the whole trajectory follows; the PCM / gate drift model is unchanged (both keep the 4)."""
     gt, dr, t, travel = _lawnmower(scale=0.0, course_deg=0.0, drift=(0.010, -0.007))
-    ate_full, pg_full = _run(BackendConfig(), gt, dr, t, travel)
+    ate_full, pg_full = _run(BackendConfig(dr_residual_fraction=1.0), gt, dr, t, travel)
     ate_tenth, pg = _run(BackendConfig(dr_residual_fraction=0.1), gt, dr, t, travel)
+    assert BackendConfig().dr_residual_fraction == 0.1  # the default
     print(f"ATE with the drift model's random walk {ate_full:.2f} m, a tenth of it {ate_tenth:.2f} m")
     assert pg.stats["closures_accepted"] == pg_full.stats["closures_accepted"] == 4
     assert ate_tenth < 0.5 * ate_full
@@ -281,7 +282,7 @@ def test_closures_distortion_measures_the_similarity_that_relative_poses_cannot_
         return float(np.sqrt(np.mean(np.square(e)))), pg, pairs
 
     ate_plain, pg_plain, _ = run(BackendConfig(distortion_bias="course_scale"), False)
-    ate_off, _, _ = run(BackendConfig(), True)  # off by default
+    ate_off, _, _ = run(BackendConfig(distortion_bias="off"), True)
     ate_dist, pg, pairs = run(BackendConfig(distortion_bias="course_scale"), True)
     ate_course, pg_course, _ = run(BackendConfig(distortion_bias="course"), True)
     est = pg.dr_bias()

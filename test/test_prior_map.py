@@ -95,6 +95,32 @@ def test_loop_closure_target_map_round_trip_and_old_messages():
     assert M.loop_closure_from_msg(msg).target_map == ""
 
 
+def test_loop_closure_distortion_round_trip_and_old_messages():
+    """The verifier's DR-distortion measurement travels with the closure (the back-end node's bias factor needs
+    it); none is none; messages before bathy_lc_msgs 0.3.0 have neither field; a half-filled one is refused."""
+    from bathy_lc_ros.nodes.validation import BadMessage, check_loop_closure
+
+    C = np.array([[4e-6, 1e-7], [1e-7, 9e-6]])
+    lc = LoopClosure(7, 3, 10, 5, np.eye(4), np.eye(6), 12, 1.0, 0.5, distortion=np.array([0.007, -0.004]),
+                     distortion_covariance=C)
+    back = check_loop_closure(M.loop_closure_msg(lc), "odom")
+    np.testing.assert_array_equal(back.distortion, [0.007, -0.004])
+    np.testing.assert_array_equal(back.distortion_covariance, C)
+    none = M.loop_closure_from_msg(M.loop_closure_msg(replace(lc, distortion=None, distortion_covariance=None)))
+    assert none.distortion is None and none.distortion_covariance is None
+    old = M.loop_closure_msg(lc)
+    del old.distortion, old.distortion_covariance  # bathy_lc_msgs 0.2.0
+    assert M.loop_closure_from_msg(old).distortion is None
+    half = M.loop_closure_msg(lc)
+    half.distortion_covariance = np.zeros(0)
+    with pytest.raises(BadMessage, match="bad_distortion.*2 values.*4") as e:
+        check_loop_closure(half, "odom")
+    assert e.value.reason == "bad_distortion"
+    nan = M.loop_closure_msg(replace(lc, distortion=np.array([np.nan, 0.0])))
+    with pytest.raises(BadMessage, match="non-finite distortion"):
+        check_loop_closure(nan, "odom")
+
+
 def replace_map(name, index):
     from bathy_lc_ros.ingest.prior_map import PriorMap
 

@@ -107,12 +107,14 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
     def _dr_noise(self, distance_m: float, mission: int = 0) -> gtsam.noiseModel.Base:
         """The drift model's segment noise: variance grows linearly with distance (a random walk), so the
         accumulated DR uncertainty does not depend on the submap spacing. This mission's x, y and yaw sigmas are
-        times the learned random-walk scale (``dr_scale_learning``, dr_scale.py)."""
+        times the learned random-walk scale (``dr_scale_learning``, dr_scale.py), its x, y times
+        ``dr_residual_fraction`` with the DR bias on."""
         sig = np.sqrt(np.diag(self.drift.segment_covariance(distance_m)))
         if mission == 0 and self._dr_k[0] != 1.0:
             h = list(HORIZONTAL)
             sig[h] = np.maximum(sig[h] * self._dr_k[0], np.sqrt(self.drift.floor[h]))
-        if self.config.dr_bias:  # the bias factor explains the systematic part
+        if self.config.dr_bias and mission == 0:  # the bias factor explains the systematic part (a prior map's
+            # joint DR chain keeps the whole walk: what it drifted is seen only through the closures onto it)
             sig[:2] = np.maximum(sig[:2] * self.config.dr_residual_fraction, self.drift.cfg.min_sigma_trans_m)
         return gtsam.noiseModel.Diagonal.Sigmas(sig[_PERM])  # gtsam order
 

@@ -51,22 +51,28 @@ class BackendConfig:
     dr_bias_course_sigma_deg: float = param(1.0, min=1e-4, max=30.0, help="DR bias prior: course bias sigma, deg "
                                             "(looser priors let a closure 20 m off between distant submaps into the "
                                             "graph, test/test_backend.py).")
-    dr_residual_fraction: float = param(1.0, min=1e-3, max=1.0, help="With dr_bias on: the DR factors' "
-                                        "horizontal translation sigma is the drift model's times this, the random "
-                                        "part of the DR error once its bias is estimated (the drift model itself "
-                                        "bounds the whole DR error: the detector's DR gate and PCM keep it). 1 = "
-                                        "the drift model's.")
+    dr_residual_fraction: float = param(0.1, min=1e-3, max=1.0, help="With dr_bias on: this mission's DR "
+                                        "factors' horizontal translation sigma is the drift model's times this, the random "
+                                        "part of the DR error once its bias is estimated (the heading walk stays "
+                                        "whole; the drift model itself bounds the whole DR error: the detector's DR "
+                                        "gate and PCM keep it; a joint prior map's chain keeps the whole walk). Measured (SIMULATION, bench/backend_replay.py, the "
+                                        "closures of 15 runs of 8 presets under the detector's defaults): ATE 120.2 "
+                                        "-> 88.5 m summed, better on 14 of 15 (glacial seed 2 5.3 -> 7.9 m), every "
+                                        "closure kept; with the closures of the detector before the distortion "
+                                        "gate (rigid, less accurate) it was worse (38.8 -> 48.3 m on 13). 1 = the "
+                                        "drift model's.")
     distortion_bias: str = param("off", choices=("off", "course", "course_scale"), help="With a constant "
-                                 "dr_bias: a closure whose pose was refined with the submaps' along-track DR "
-                                 "distortion (detection.verification.distortion_refine) also measures the DR course "
+                                 "dr_bias: a closure whose submaps' along-track DR distortion the verifier "
+                                 "measured (detection.verification.distortion_refine) also measures the DR course "
                                  "bias (the shear) and scale error (the stretch) DR put into both submaps: a factor "
                                  "on the bias that stands and falls with the closure. Relative poses alone cannot "
                                  "see them (they turn and stretch the whole DR trajectory about its start, which "
                                  "leaves every revisit consistent). Measured (SIMULATION, bench/backend_replay.py, "
                                  "docs/verification.md): the course estimates move to the simulator's, but the ATE "
-                                 "does not follow; the stretch is biased on flat seabed. off = neither. In `process` (and the "
-                                 "replay); the /loop_closures message does not carry the distortion, so the "
-                                 "back-end node ignores it.")
+                                 "does not follow reliably; the stretch is biased on flat seabed. With a tenth of the "
+                                 "walk (dr_residual_fraction 0.1), 15 runs: course 87.0 m summed against 88.5 off, "
+                                 "but twice the ATE on 3 of them (weak_nav seed 1 5.1 -> 12.5 m). off = neither. The "
+                                 "/loop_closures message carries the measurement (bathy_lc_msgs 0.3.0).")
     dr_bias_drift_sigma_mps: float = param(0.01, min=1e-6, max=2.0, help="DR bias prior: constant position drift "
                                            "sigma per horizontal axis, m/s.")
     dr_scale_learning: bool = param(True, help="Learn DR's real quality from the closures (backend/dr_scale.py): "
@@ -109,7 +115,8 @@ class BackendConfig:
                               "closure against the current estimate.")
     gate_informed_ratio: float = param(0.5, min=0.0, max=1.0, help="The gate applies where the closures in the "
                                        "graph have brought the translation variance of the closure's relative pose "
-                                       "below this fraction of the DR-only one; a relative pose known from DR alone "
+                                       "below this fraction of the DR-only one (its x, y times dr_residual_fraction, as "
+                                       "the graph's DR factors have it); a relative pose known from DR alone "
                                        "is left to the detector's DR gate and PCM (0: never gate, 1: always).")
     self_check: bool = param(True, help="After closures enter the graph, compare the corrected map's self-consistency "
                              "(gridded heights of every overlapping pair of submaps from different passes) with the "

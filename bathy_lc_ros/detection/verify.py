@@ -332,8 +332,10 @@ class PairVerifier:
                             and abs(rf.stretch) <= k * self.distortion_sigmas[1])  # else it fits something else
             measured = np.array([rf.shear, rf.stretch])
             measured_cov = None if rf.distortion_cov is None else rf.distortion_cov * v.distortion_sigma_scale ** 2
-            if (rf.inliers >= 12 and np.isfinite(rf.rms) and rf.rms <= 1.05 * best.fit.rms and within_prior
-                    and _stands_out(measured, measured_cov, v.distortion_min_mahalanobis2)):
+            valid = rf.inliers >= 12 and np.isfinite(rf.rms) and rf.rms <= 1.05 * best.fit.rms and within_prior
+            if valid and measured_cov is not None:  # a measurement of the DR bias for the back-end, even where the
+                distortion, distortion_cov = measured, measured_cov  # pose stays rigid: near zero, it informs too
+            if valid and _stands_out(measured, measured_cov, v.distortion_min_mahalanobis2):
                 T_ref = rf.T_target_source
                 surf_u = build_surface(undistort(surface.points, rf.shear, rf.stretch))
                 Pfit_u = undistort(Pfit, rf.shear, rf.stretch)
@@ -341,8 +343,8 @@ class PairVerifier:
                     T_ref = self._polish(T_ref, rf.shear, rf.stretch, Ps, Pt, surf_u, Pfit_u)
                 if mahalanobis2(se3_delta(T_prior, T_ref), self._gate_cov(C_dr, best.fit.centroid)) <= self.gate:
                     T_pub, dist, surf_pub, Pfit_pub = T_ref, self.distortion_sigmas, surf_u, Pfit_u
-                    if measured_cov is not None:  # a measurement of the DR bias for the back-end
-                        distortion, distortion_cov = measured, measured_cov
+                else:  # the distorted pose DR cannot explain: no measurement of its bias either
+                    distortion = distortion_cov = None
             self._t("refine", t0)
         model_error = self.model_error
         if mahalanobis2(se3_delta(T_prior, T_pub), C_dr) > self.gate:

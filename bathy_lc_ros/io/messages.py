@@ -107,7 +107,29 @@ def loop_closure_msg(lc: LoopClosure, frame_id: str = "odom"):
         source_stamp=time_msg(lc.source_stamp_ns), target_stamp=time_msg(lc.target_stamp_ns),
         relative_pose=_t("geometry_msgs/msg/PoseWithCovariance")(pose=pose_msg(lc.T_target_source), covariance=cov),
         num_matches=int(lc.num_matches), consistency_rms_before=float(lc.consistency_rms_before),
-        consistency_rms_after=float(lc.consistency_rms_after), target_map=str(lc.target_map))
+        consistency_rms_after=float(lc.consistency_rms_after), target_map=str(lc.target_map),
+        **_distortion_fields(lc))
+
+
+def _distortion_fields(lc: LoopClosure) -> dict:
+    """The closure's DR-distortion measurement as the message's two arrays (both empty without one)."""
+    if lc.distortion is None or lc.distortion_covariance is None:
+        return {"distortion": np.zeros(0), "distortion_covariance": np.zeros(0)}
+    return {"distortion": np.asarray(lc.distortion, dtype=float).reshape(2),
+            "distortion_covariance": np.asarray(lc.distortion_covariance, dtype=float).reshape(4)}
+
+
+def distortion_from_msg(msg: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(distortion (2,), covariance (2, 2)) of a LoopClosure message, (None, None) when it carries none (both
+    arrays empty, or a message of bathy_lc_msgs before 0.3.0); ValueError naming the problem for other lengths."""
+    d = np.asarray(getattr(msg, "distortion", ()), dtype=float).reshape(-1)
+    C = np.asarray(getattr(msg, "distortion_covariance", ()), dtype=float).reshape(-1)
+    if len(d) == 0 and len(C) == 0:
+        return None, None
+    if len(d) != 2 or len(C) != 4:
+        raise ValueError(f"closure {msg.source_id}->{msg.target_id}: distortion needs 2 values and "
+                         f"distortion_covariance 4 (or both none), got {len(d)} and {len(C)}")
+    return d, C.reshape(2, 2)
 
 
 def loop_closure_from_msg(msg: Any) -> LoopClosure:
@@ -117,7 +139,8 @@ def loop_closure_from_msg(msg: Any) -> LoopClosure:
         covariance=np.asarray(msg.relative_pose.covariance, dtype=float).reshape(6, 6),
         num_matches=int(msg.num_matches), consistency_rms_before=float(msg.consistency_rms_before),
         consistency_rms_after=float(msg.consistency_rms_after),
-        target_map=str(getattr(msg, "target_map", "")))  # absent in bags written before bathy_lc_msgs 0.2.0
+        target_map=str(getattr(msg, "target_map", "")),  # absent in bags written before bathy_lc_msgs 0.2.0
+        **dict(zip(("distortion", "distortion_covariance"), distortion_from_msg(msg))))
 
 
 def submap_features_msg(submap_id: int, stamp: int, f: SubmapFeatures, weights_sha256: str, frame_id: str = "odom"):

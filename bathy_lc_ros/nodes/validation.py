@@ -128,4 +128,10 @@ def check_loop_closure(msg: Any, odom_frame: str) -> LoopClosure:
     cov = np.asarray(msg.relative_pose.covariance, dtype=float)
     if not np.all(np.isfinite(cov)):
         raise BadMessage("bad_covariance", f"closure {msg.source_id}->{msg.target_id}: non-finite covariance")
+    try:
+        d, C = M.distortion_from_msg(msg)
+    except ValueError as e:
+        raise BadMessage("bad_distortion", str(e)) from None
+    if d is not None and not (np.all(np.isfinite(d)) and np.all(np.isfinite(C))):
+        raise BadMessage("bad_distortion", f"closure {msg.source_id}->{msg.target_id}: non-finite distortion")
     return M.loop_closure_from_msg(msg)

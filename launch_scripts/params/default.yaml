@@ -178,7 +178,7 @@
       dr_bias_correlation_s: 0.0
       dr_bias_scale_sigma: 0.01
       dr_bias_course_sigma_deg: 1.0
-      dr_residual_fraction: 1.0
+      dr_residual_fraction: 0.1
       distortion_bias: 'off'
       dr_bias_drift_sigma_mps: 0.01
       dr_scale_learning: true

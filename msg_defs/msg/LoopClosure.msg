@@ -16,3 +16,7 @@ string target_map                      # "" (bags before 0.2.0: absent): the tar
                                        # otherwise the prior map (`--prior-map` output bag, by name) that
                                        # target_id / target_stamp belong to: the target's frame is its
                                        # corrected pose in that map
+float64[] distortion                   # [] (bags before 0.3.0: absent): not measured; else [shear rad, stretch]: the
+                                       # along-track distortion DR put into both submaps, i.e. a measurement of
+                                       # the DR course bias and DVL scale error (verification/refine.py)
+float64[] distortion_covariance        # [] or the 2x2 covariance of distortion, row-major
