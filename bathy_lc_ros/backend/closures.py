@@ -251,15 +251,13 @@ class ClosureSelection:
         cov_rel = J @ P @ J.T
         ours = self._index[tgt] >= self._first  # both in this mission: DR as the graph has it (learned scales)
         dr = self._track.relative_covariance(tgt, src)
-        if ours and self._dr_k[0] != 1.0:
-            d = np.ones(6)
-            d[list(HORIZONTAL)] = self._dr_k[0]
+        if ours:  # the graph's DR factors: the learned scale on x, y, yaw, and with the bias on only
+            d = np.ones(6)  # dr_residual_fraction of the walk's x, y (the yaw walk's share scaled too: below the
+            d[list(HORIZONTAL)] = self._dr_k[0]  # graph's, so the gate applies only where closures informed it)
+            if self.config.dr_bias:
+                d[:2] *= self.config.dr_residual_fraction
             dr = dr * np.outer(d, d)
         if self.config.dr_bias:  # what the graph knows of this relative pose without closures includes the bias prior
-            if ours:  # its DR factors carry only dr_residual_fraction of the walk's x, y (the yaw walk's share
-                f = np.ones(6)  # scaled too: below the graph's, so the gate applies only where closures informed it)
-                f[:2] = self.config.dr_residual_fraction
-                dr = dr * np.outer(f, f)
             nt, ns = self._nodes[self._index[tgt]], self._nodes[self._index[src]]
             dr = dr + bias_relative_covariance(nt.T_odom_submap, ns.T_odom_submap, (ns.stamp_ns - nt.stamp_ns) * 1e-9,
                                                self._bias_sigmas_of(0) if ours else self._bias_sigmas)

@@ -129,9 +129,10 @@ def check_loop_closure(msg: Any, odom_frame: str) -> LoopClosure:
     if not np.all(np.isfinite(cov)):
         raise BadMessage("bad_covariance", f"closure {msg.source_id}->{msg.target_id}: non-finite covariance")
     try:
-        d, C = M.distortion_from_msg(msg)
-    except ValueError as e:
+        lc = M.loop_closure_from_msg(msg)
+    except ValueError as e:  # the distortion arrays' lengths
         raise BadMessage("bad_distortion", str(e)) from None
-    if d is not None and not (np.all(np.isfinite(d)) and np.all(np.isfinite(C))):
+    if lc.distortion is not None and not (np.all(np.isfinite(lc.distortion))
+                                          and np.all(np.isfinite(lc.distortion_covariance))):
         raise BadMessage("bad_distortion", f"closure {msg.source_id}->{msg.target_id}: non-finite distortion")
-    return M.loop_closure_from_msg(msg)
+    return lc
