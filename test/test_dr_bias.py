@@ -297,3 +297,38 @@ def test_closures_distortion_measures_the_similarity_that_relative_poses_cannot_
         pg.remove_loop_closure(*pair, "test")
     est = pg.dr_bias()
     assert abs(est.scale) < 1e-4 and abs(math.degrees(est.course_rad)) < 0.01
+
+
+def test_closures_distortion_carries_the_drift_s_share_and_the_bias_is_still_found():
+    """With a drift c the submaps' distortion is the bias's (b, s) plus a share of c that depends on both submaps'
+    headings and speeds (dr_bias.distortion_drift_gain; its relief dependence: test_verification_registration).
+    Closures whose distortion carries that share (at the true headings and the true 2 m/s, each 0.1 deg / 0.1 %
+    off) give the course bias and the scale error; read as (b, s) alone they would be 0.3 deg / 0.3 % off."""
+    from bathy_lc_ros.backend.dr_bias import distortion_drift_gain
+
+    course, scale, drift = 0.4, 0.004, np.array([0.020, -0.020])
+    gt, dr, t, travel = _lawnmower(scale=scale, course_deg=course, drift=tuple(drift))
+    rng = np.random.default_rng(4)
+    sig = np.array([math.radians(0.1), 0.001])
+    pg = PoseGraph(BackendConfig(distortion_bias="course_scale"))
+    cov = np.diag([0.05 ** 2] * 3 + [math.radians(0.05) ** 2] * 3)
+    shares = []
+    yaw = [math.atan2(T[1, 0], T[0, 0]) for T in gt]
+    for k in range(len(gt)):
+        pg.add_submap(k, int(t[k] * NS), dr[k], travelled_m=float(travel[k]))
+        if k < len(gt) - 7:
+            continue
+        for j in range(len(gt) - 7):
+            if np.linalg.norm(gt[j][:2, 3] - gt[k][:2, 3]) < 30.0:
+                share = distortion_drift_gain(yaw[k], 2.0, yaw[j], 2.0) @ drift
+                shares.append(share)
+                d = np.array([math.radians(course), scale]) + share + rng.normal(0.0, sig)
+                pg.add_loop_closure(LoopClosure(k, j, int(t[k] * NS), int(t[j] * NS), geo.inv(gt[j]) @ gt[k], cov,
+                                                100, 0.0, 0.0, distortion=d, distortion_covariance=np.diag(sig ** 2)))
+    est = pg.dr_bias()
+    mean_share = np.abs(np.mean(shares, axis=0))
+    print(f"drift's share {np.degrees(mean_share[0]):.2f} deg / {mean_share[1] * 100:.2f} %; estimated course "
+          f"{math.degrees(est.course_rad):.3f} deg, scale {est.scale * 100:.3f} %")
+    assert pg.stats["closures_accepted"] == 4
+    assert mean_share[0] > math.radians(0.2) and mean_share[1] > 0.002  # reading it as the bias would be wrong
+    assert abs(math.degrees(est.course_rad) - course) < 0.1 and abs(est.scale - scale) < 0.001

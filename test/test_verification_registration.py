@@ -363,3 +363,39 @@ def test_debiased_normals_give_the_relief_s_information_whatever_the_noise():
     assert out[0.2][1][0] < 1.3 * out[0.05][1][0]  # debiased: about the same at both noises
     ci = constraint_information(S, B[::2], np.eye(4), info_k=32, distortion_sigmas=(0.02, 0.01), cluster_m=10.0)
     assert np.all(np.isfinite(ci.covariance)) and np.linalg.eigvalsh(ci.covariance).min() > 0  # with distortion too
+
+
+def test_distortion_of_two_differently_sheared_submaps_is_the_drift_gain_s_common_fit():
+    """A drift c (m/s, world) shears and stretches each submap by its own heading's share, (Rz(-psi) c) / u, on top
+    of the course bias and scale error; the refinement fits one (shear, stretch) to both. The back-end's measurement
+    model (backend/dr_bias.py distortion_drift_gain) predicts most of that common fit; the bias alone does not. (Not
+    all: the isotropic part of the two submaps' difference, which no common distortion explains, leaks into the fit
+    as the relief's slopes weight it; here a third of the shear's share stays.)"""
+    from bathy_lc_ros.backend.dr_bias import distortion_drift_gain
+
+    rng = np.random.default_rng(11)
+    b, k, u, c = np.radians(1.0), 0.01, 2.0, np.array([0.03, -0.025])
+    yaw_t, yaw_s = 0.0, np.radians(55.0)
+    T_t = geo.make_T(geo.rot_z(yaw_t), [0, 0, -20])
+    T_s = geo.make_T(geo.rot_z(yaw_s), [40, 30, -20])
+
+    def dr(P, yaw):  # the submap as DR saw it: its own shear and stretch along its track
+        cb = geo.rot_z(-yaw)[:2, :2] @ c / u
+        P = P.copy()
+        P[:, 1] += (b + cb[1]) * P[:, 0]
+        P[:, 0] *= 1 + k + cb[0]
+        return P
+
+    Pt, Ps = dr(cloud(ROUGH, rng, T_t, noise=0.05), yaw_t), dr(cloud(ROUGH, rng, T_s, noise=0.05), yaw_s)
+    S = build_surface(Pt)
+    rf = refine_with_distortion(S.points, S.normals, Ps, geo.inv(T_t) @ T_s, sigma_shear=0.05, sigma_stretch=0.05)
+    G = distortion_drift_gain(yaw_s, u, yaw_t, u)
+    predicted = np.array([b, k]) + G @ c
+    measured = np.array([rf.shear, rf.stretch])
+    naive = np.abs(measured - [b, k])
+    print(f"measured {measured}, predicted {predicted}, bias alone {[b, k]}")
+    assert np.all(naive > np.array([np.radians(0.3), 0.003]))  # the drift's share is not negligible here
+    assert np.all(np.abs(measured - predicted) < 0.4 * naive), (measured, predicted)
+    # anti-parallel submaps: the drift's shares cancel in the fit's common value, which is then ill-defined
+    assert distortion_drift_gain(0.0, u, np.radians(175.0), u) is None
+    assert distortion_drift_gain(0.0, u, np.radians(90.0), u) is not None

@@ -43,7 +43,7 @@ from ..types import LoopClosure
 from ..verification.drift import HORIZONTAL, mahalanobis2
 from .convert import _PERM2, check_covariance, check_T, to_gtsam_cov
 from .convert import key as _key, pose3 as _pose3
-from .dr_bias import bias_key, bias_relative_covariance, distortion_bias_factor
+from .dr_bias import bias_key, bias_relative_covariance, distortion_bias_factor, distortion_drift_gain
 from .pcm import Key, PoolEntry
 
 log = logging.getLogger("bathy_lc_ros.backend")
@@ -103,9 +103,30 @@ class ClosureSelection:
                         lc.source_id, lc.target_id, d, C)
             return ()
         course_only = c.distortion_bias == "course"
+        i_s, i_t = self._index[lc.source_id], self._index[lc.target_id]
+        gain = distortion_drift_gain(self._yaw(i_s), self._speed(i_s), self._yaw(i_t), self._speed(i_t))
+        if gain is None:
+            log.info("loop closure %s -> %s: submaps near anti-parallel (or no speed); its distortion is not used "
+                     "as a bias measurement", lc.source_id, lc.target_id)
+            return ()
         noise = gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(C[0, 0])) if course_only \
             else gtsam.noiseModel.Gaussian.Covariance(C)
-        return (distortion_bias_factor(bias_key(0), d, self._robust(noise), course_only),)
+        return (distortion_bias_factor(bias_key(0), d, self._robust(noise), course_only, gain),)
+
+    def _yaw(self, i: int) -> float:
+        T = self._nodes[i].T_odom_submap
+        return float(np.arctan2(T[1, 0], T[0, 0]))
+
+    def _speed(self, i: int) -> float:
+        """DR speed (m/s) at mission node ``i``: DR distance over time to its neighbours in the mission."""
+        lo, hi = max(i - 1, self._first), min(i + 1, len(self._nodes) - 1)
+        a, b = self._nodes[lo], self._nodes[hi]
+        dt = (b.stamp_ns - a.stamp_ns) * 1e-9
+        if dt <= 0.0:
+            return float("nan")
+        if a.travelled_m is not None and b.travelled_m is not None:
+            return (b.travelled_m - a.travelled_m) / dt
+        return float(np.linalg.norm(b.T_odom_submap[:3, 3] - a.T_odom_submap[:3, 3])) / dt
 
     def _robust(self, gauss: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
         c = self.config

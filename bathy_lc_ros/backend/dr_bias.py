@@ -133,24 +133,52 @@ def dr_bias_factor(key_i: int, key_j: int, key_b: int, Z: np.ndarray, yaw_i: flo
     return gtsam.CustomFactor(noise, [key_i, key_j, key_b], error)
 
 
+def distortion_drift_gain(yaw_source: float, speed_source: float, yaw_target: float, speed_target: float,
+                          max_gain_s: float = 3.0) -> np.ndarray | None:
+    """(2, 2) d(shear, stretch) / d(cx, cy) of a pair's distortion measurement: what the constant drift c adds.
+
+    A submap of DR heading psi flown at speed u is sheared by b + (Rz(-psi) c)_y / u and stretched by
+    s + (Rz(-psi) c)_x / u: the drift is a lateral / along-track velocity error that depends on the heading. The
+    refinement fits one (shear, stretch) to both submaps; its traceless strain turns with twice the heading, so,
+    with w = stretch + i shear and e = exp(2 i psi), the common fit is w = (w_s e_s - w_t e_t) / (e_s - e_t): the
+    bias's s + i b plus (cx + i cy) G, G = (exp(i psi_s) / u_s - exp(i psi_t) / u_t) / (e_s - e_t). First order
+    and not exact: the isotropic part of the two submaps' difference, which no common distortion explains, leaks
+    into the fit as the relief's slopes weight it (test_verification_registration: two thirds explained). None when
+    |G| u exceeds ``max_gain_s`` (a pair within ~20 deg of anti-parallel: the drift's shear cancels there and
+    the fit's common value is ill-defined)."""
+    u_s, u_t = float(speed_source), float(speed_target)
+    if not (u_s > 0.0 and u_t > 0.0 and math.isfinite(u_s) and math.isfinite(u_t)):
+        return None
+    den = np.exp(2j * yaw_source) - np.exp(2j * yaw_target)
+    num = np.exp(1j * yaw_source) / u_s - np.exp(1j * yaw_target) / u_t
+    if abs(num) * 0.5 * (u_s + u_t) > max_gain_s * abs(den):
+        return None
+    G = num / den
+    return np.array([[G.imag, G.real], [G.real, -G.imag]])
+
+
 def distortion_bias_factor(key_b: int, distortion: np.ndarray, noise: gtsam.noiseModel.Base,
-                           course_only: bool = False) -> gtsam.CustomFactor:
+                           course_only: bool = False, drift_gain: np.ndarray | None = None) -> gtsam.CustomFactor:
     """A loop closure's measurement of the bias from the submaps' DR distortion (verification/refine.py): the
-    along-track shear b and stretch k that DR put into both submaps are the course bias and the scale error.
-    ``distortion`` = (b, k); error (course - b, scale - k), or (course - b) alone with ``course_only`` (``noise``
+    along-track shear and stretch that DR put into both submaps are the course bias b and the scale error s, plus
+    the drift's share ``drift_gain`` @ (cx, cy) (:func:`distortion_drift_gain`; None: left out).
+    ``distortion`` = (shear, stretch); error (predicted - measured), the shear's alone with ``course_only`` (``noise``
     of that dimension). They are what loop closures cannot see otherwise: a constant course bias and scale factor
     turn and stretch the whole DR trajectory about its start, which leaves every revisit consistent."""
     shear, stretch = (float(v) for v in distortion)
-    J = np.zeros((1 if course_only else 2, 4))
+    J = np.zeros((2, 4))
     J[0, 1] = 1.0  # bias vector (s, b, cx, cy)
-    if not course_only:
-        J[1, 0] = 1.0
+    J[1, 0] = 1.0
+    if drift_gain is not None:
+        J[:, 2:] = np.asarray(drift_gain, dtype=float)
+    z = np.array([shear, stretch])
+    n = 1 if course_only else 2
+    J, z = J[:n].copy(), z[:n]
 
     def error(this, values: gtsam.Values, H) -> np.ndarray:
         if H is not None:
             H[0] = J
-        v = values.atVector(key_b)
-        return np.array([v[1] - shear]) if course_only else np.array([v[1] - shear, v[0] - stretch])
+        return J @ values.atVector(key_b) - z
 
     return gtsam.CustomFactor(noise, [key_b], error)
 
