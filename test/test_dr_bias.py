@@ -12,7 +12,7 @@ import numpy as np
 from bathy_lc_ros import geometry as geo
 from bathy_lc_ros.backend import PoseGraph
 from bathy_lc_ros.backend.dr_bias import (bias_key, bias_relative_covariance, bias_sigmas, corrected_increment,
-                                          dr_bias_factor, increment_error)
+                                          bias_prior, distortion_bias_factor, dr_bias_factor, increment_error)
 from bathy_lc_ros.config.backend import BackendConfig
 from bathy_lc_ros.types import LoopClosure
 
@@ -332,3 +332,32 @@ def test_closures_distortion_carries_the_drift_s_share_and_the_bias_is_still_fou
     assert pg.stats["closures_accepted"] == 4
     assert mean_share[0] > math.radians(0.2) and mean_share[1] > 0.002  # reading it as the bias would be wrong
     assert abs(math.degrees(est.course_rad) - course) < 0.1 and abs(est.scale - scale) < 0.001
+
+
+def test_a_shared_systematic_error_bounds_what_many_distortion_measurements_tell():
+    """N measurements z_i = b + e + n_i of the course bias b (prior sigma_b) that share one error e (sigma_e) and
+    have their own noise n_i: the graph's posterior is the closed-form Gaussian one, mean z * sb^2 / (sb^2 + se^2 +
+    sn^2 / N); without e it is z * sb^2 / (sb^2 + sn^2 / N), and N measurements no longer pin b below sigma_e."""
+    from bathy_lc_ros.backend.dr_bias import distortion_error_key, distortion_error_prior
+
+    sb, se, sn, n, z = math.radians(0.5), math.radians(0.3), math.radians(0.2), 12, math.radians(0.8)
+    sig = np.array([0.01, sb, 0.01, 0.01])
+    for with_e in (False, True):
+        g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        g.add(bias_prior(bias_key(0), sig))
+        v.insert(bias_key(0), np.zeros(4))
+        key_e = None
+        if with_e:
+            key_e = distortion_error_key(0)
+            g.add(distortion_error_prior(key_e, [se, 0.001]))
+            v.insert(key_e, np.zeros(2))
+        for _ in range(n):
+            g.add(distortion_bias_factor(bias_key(0), np.array([z, 0.0]), gtsam.noiseModel.Isotropic.Sigma(1, sn),
+                                         course_only=True, key_e=key_e))
+        est = gtsam.LevenbergMarquardtOptimizer(g, v).optimize()
+        var = sb ** 2 + (se ** 2 if with_e else 0.0) + sn ** 2 / n
+        b = est.atVector(bias_key(0))[1]
+        assert b == pytest.approx(z * sb ** 2 / var, rel=1e-6)
+        sigma_b = math.sqrt(gtsam.Marginals(g, est).marginalCovariance(bias_key(0))[1, 1])
+        assert sigma_b == pytest.approx(math.sqrt(sb ** 2 - sb ** 4 / var), rel=1e-6)
+    assert sigma_b > 0.5 * se  # (without e: sn / sqrt(N)-ish, 0.06 deg)

@@ -43,7 +43,8 @@ from ..types import LoopClosure
 from ..verification.drift import HORIZONTAL, mahalanobis2
 from .convert import _PERM2, check_covariance, check_T, to_gtsam_cov
 from .convert import key as _key, pose3 as _pose3
-from .dr_bias import bias_key, bias_relative_covariance, distortion_bias_factor, distortion_drift_gain
+from .dr_bias import (bias_key, bias_relative_covariance, distortion_bias_factor, distortion_drift_gain,
+                      distortion_error_key)
 from .pcm import Key, PoolEntry
 
 log = logging.getLogger("bathy_lc_ros.backend")
@@ -111,7 +112,8 @@ class ClosureSelection:
             return ()
         noise = gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(C[0, 0])) if course_only \
             else gtsam.noiseModel.Gaussian.Covariance(C)
-        return (distortion_bias_factor(bias_key(0), d, self._robust(noise), course_only, gain),)
+        key_e = distortion_error_key(0) if self._distortion_error_sigmas() is not None else None
+        return (distortion_bias_factor(bias_key(0), d, self._robust(noise), course_only, gain, key_e),)
 
     def _yaw(self, i: int) -> float:
         T = self._nodes[i].T_odom_submap

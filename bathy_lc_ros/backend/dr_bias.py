@@ -157,14 +157,26 @@ def distortion_drift_gain(yaw_source: float, speed_source: float, yaw_target: fl
     return np.array([[G.imag, G.real], [G.real, -G.imag]])
 
 
+def distortion_error_key(mission: int = 0) -> int:
+    """gtsam key of a mission's systematic distortion-measurement error (2: shear rad, stretch): one per mission."""
+    return gtsam.symbol("e", mission)
+
+
+def distortion_error_prior(key_e: int, sigmas) -> gtsam.PriorFactorVector:
+    return gtsam.PriorFactorVector(key_e, np.zeros(2), gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, float)))
+
+
 def distortion_bias_factor(key_b: int, distortion: np.ndarray, noise: gtsam.noiseModel.Base,
-                           course_only: bool = False, drift_gain: np.ndarray | None = None) -> gtsam.CustomFactor:
+                           course_only: bool = False, drift_gain: np.ndarray | None = None,
+                           key_e: int | None = None) -> gtsam.CustomFactor:
     """A loop closure's measurement of the bias from the submaps' DR distortion (verification/refine.py): the
     along-track shear and stretch that DR put into both submaps are the course bias b and the scale error s, plus
     the drift's share ``drift_gain`` @ (cx, cy) (:func:`distortion_drift_gain`; None: left out).
     ``distortion`` = (shear, stretch); error (predicted - measured), the shear's alone with ``course_only`` (``noise``
     of that dimension). They are what loop closures cannot see otherwise: a constant course bias and scale factor
-    turn and stretch the whole DR trajectory about its start, which leaves every revisit consistent."""
+    turn and stretch the whole DR trajectory about its start, which leaves every revisit consistent. ``key_e``: the
+    mission's systematic measurement error (:func:`distortion_error_key`), added to the prediction: the relief
+    biases every measurement of a mission alike, so many of them do not average it away."""
     shear, stretch = (float(v) for v in distortion)
     J = np.zeros((2, 4))
     J[0, 1] = 1.0  # bias vector (s, b, cx, cy)
@@ -174,13 +186,22 @@ def distortion_bias_factor(key_b: int, distortion: np.ndarray, noise: gtsam.nois
     z = np.array([shear, stretch])
     n = 1 if course_only else 2
     J, z = J[:n].copy(), z[:n]
+    if key_e is None:
+        def error(this, values: gtsam.Values, H) -> np.ndarray:
+            if H is not None:
+                H[0] = J
+            return J @ values.atVector(key_b) - z
 
-    def error(this, values: gtsam.Values, H) -> np.ndarray:
+        return gtsam.CustomFactor(noise, [key_b], error)
+    E = np.eye(2)[:n].copy()
+
+    def error_e(this, values: gtsam.Values, H) -> np.ndarray:
         if H is not None:
             H[0] = J
-        return J @ values.atVector(key_b) - z
+            H[1] = E
+        return J @ values.atVector(key_b) + E @ values.atVector(key_e) - z
 
-    return gtsam.CustomFactor(noise, [key_b], error)
+    return gtsam.CustomFactor(noise, [key_b, key_e], error_e)
 
 
 def bias_sigmas(scale_sigma: float, course_sigma_deg: float, drift_sigma_mps: float) -> np.ndarray:

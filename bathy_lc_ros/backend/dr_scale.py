@@ -32,7 +32,7 @@ import numpy as np
 
 from .. import geometry as geo
 from ..verification.drift import HORIZONTAL, dr_evidence, fit_dr_scales
-from .dr_bias import bias_key, bias_prior, bias_relative_covariance
+from .dr_bias import bias_key, bias_prior, bias_relative_covariance, distortion_error_key, distortion_error_prior
 
 log = logging.getLogger("bathy_lc_ros.backend")
 
@@ -108,6 +108,8 @@ class DrScaleLearning:
             last = self._bias_blocks[0][1]
             self._bias_blocks[0] = [nodes[0].stamp_ns, 0]
             g.add(bias_prior(bias_key(0), self._bias_sigmas_of(0)))
+        if self._distortion_error_sigmas() is not None:
+            g.add(distortion_error_prior(distortion_error_key(0), self._distortion_error_sigmas()))
         for prev, node in zip(nodes, nodes[1:]):
             g.add(self._dr_factor(prev, node, 0, g, scratch))
         if self.config.dr_bias and self._bias_blocks[0][1] != last:

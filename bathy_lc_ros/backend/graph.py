@@ -22,6 +22,7 @@ from .closures import ClosureChanges, ClosureSelection, _Closure
 from .convert import _PERM, check_T, from_gtsam_cov
 from .convert import key as _key, pose3 as _pose3
 from .dr_bias import (BLOCKS_PER_TAU, bias_key, bias_prior, bias_sigmas, bias_transition_factor, dr_bias_factor,
+                      distortion_error_key, distortion_error_prior,
                       markov_coefficient, read_bias)
 from .dr_scale import DrScaleLearning
 from .pcm import ConsistencyPool, Key
@@ -129,6 +130,18 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
             values.insert(bias_key(mission), np.zeros(4))
             graph.add(bias_prior(bias_key(mission), self._bias_sigmas_of(mission)))
             self._bias_blocks[mission] = [int(stamp_ns), 0]
+        if mission == 0 and self._distortion_error_sigmas() is not None:
+            values.insert(distortion_error_key(0), np.zeros(2))
+            graph.add(distortion_error_prior(distortion_error_key(0), self._distortion_error_sigmas()))
+
+    def _distortion_error_sigmas(self) -> np.ndarray | None:
+        """(shear rad, stretch) sigmas of this mission's systematic distortion-measurement error, None when the
+        closures' distortion is not used as a bias measurement or taken as independent."""
+        c = self.config
+        sig = np.array([np.radians(c.distortion_bias_systematic_deg), c.distortion_bias_systematic_scale])
+        if c.distortion_bias == "off" or not c.dr_bias or c.dr_bias_correlation_s > 0.0 or not np.all(sig > 0.0):
+            return None
+        return sig
 
     def _bias_block_at(self, mission: int, stamp_ns: int) -> int:
         """The Gauss-Markov bias block of ``stamp_ns`` (blocks of a quarter correlation time from the first submap;
@@ -368,6 +381,8 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
         for m, (_, last) in self._bias_blocks.items():
             for k in range(last + 1):
                 initial.insert(bias_key(m, k), np.zeros(4))
+        if self._distortion_error_sigmas() is not None:
+            initial.insert(distortion_error_key(0), np.zeros(2))
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(max_iterations)
         params.setRelativeErrorTol(1e-10)

@@ -179,7 +179,9 @@
       dr_bias_scale_sigma: 0.01
       dr_bias_course_sigma_deg: 1.0
       dr_residual_fraction: 0.1
-      distortion_bias: 'off'
+      distortion_bias: course
+      distortion_bias_systematic_deg: 0.15
+      distortion_bias_systematic_scale: 0.0015
       dr_bias_drift_sigma_mps: 0.01
       dr_scale_learning: true
       dr_scale_min_closures: 5
