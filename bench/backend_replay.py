@@ -234,9 +234,8 @@ def write_report(report: Path, rows: list[dict], variants: list[tuple[str, list[
            "The detector's closures of simulated missions (bathy_lc_ros/sim), recorded once, fed to the back-end "
            "of each variant in the pipeline's order (`bench/backend_replay.py`). ATE over the whole corrected "
            "trajectory, m; bias: the estimated DVL scale error / course bias (the simulator's in the last column).",
-           "", f"Command: `{meta['command']}` (recordings: `python bench/backend_replay.py record --presets "
-           "low_relief,flat,trench,sandwaves,weak_nav --seeds 0,1,2 --out /tmp/replay`, not committed: 20-40 MB "
-           "each)  ", f"Commit `{meta['commit']}`, {meta['date']}; closures: "
+           "", f"Command: `{meta['command']}` (recordings: `python bench/backend_replay.py record --presets P "
+           "--seeds S --out DIR`, not committed: 20-40 MB each)  ", f"Commit `{meta['commit']}`, {meta['date']}; closures: "
            f"{meta['closures']}.", "", "Variants:", ""]
     out += [f"- **{n}**: " + (", ".join(f"`{s}`" for s in sets) or "the defaults") for n, sets in variants]
     out += ["", "| run | ATE DR | recorded | " + " | ".join(f"{n} ATE (kept) | {n} bias" for n in names)
