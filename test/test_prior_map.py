@@ -9,6 +9,7 @@ import pytest
 
 from bathy_lc_ros import geometry as geo
 from bathy_lc_ros.backend import PoseGraph
+from bathy_lc_ros.config.backend import BackendConfig
 from bathy_lc_ros.config.prior_map import PriorMapConfig
 from bathy_lc_ros.detection.prior_map import PriorMapSearch
 from bathy_lc_ros.ingest.prior_map import (PriorMapError, from_message_ids, load_prior_maps, prior_id, split_id,
@@ -209,6 +210,27 @@ def test_joint_prior_graph_is_corrected_by_a_better_mission_instead_of_bending_i
                 np.linalg.norm(b[:3, 3] - T[:3, 3]) for b, T in zip(bend, truth))
     assert errs["fixed"] > 8.0  # bent onto the prior map's error
     assert errs["joint"] < 0.6 * errs["fixed"], errs
+
+
+def test_a_joint_prior_map_s_own_closures_do_not_measure_this_mission_s_dr_bias():
+    """The prior mission's closures carry their (shear, stretch) (its own DR's, another vehicle run): re-judged in a
+    joint graph, they go in as relative poses but never as a measurement of this mission's course bias (which does
+    not exist yet when they are added)."""
+    truth = _lawnmower()
+    prior = [Submap(prior_id(0, i), 1000 + i, T, 0, 0, np.zeros((10, 3)), 0.0) for i, T in enumerate(truth)]
+    dr = {t.id: (t.T_odom_submap, 25.0 * i) for i, t in enumerate(prior)}
+    cov = np.diag([0.01] * 3 + [1e-5] * 3)
+    n = len(truth)
+    own = [LoopClosure(prior_id(0, n - 1 - i), prior_id(0, i), 1000 + n - 1 - i, 1000 + i,
+                       geo.inv(truth[i]) @ truth[n - 1 - i], cov, 20, 1, 1,
+                       distortion=np.array([np.radians(3.0), 0.0]), distortion_covariance=np.diag([1e-6, 1e-6]))
+           for i in range(0, n // 2 - 1, 3)]
+    g = PoseGraph(BackendConfig(distortion_bias="course"))
+    g.add_prior_map(prior, PriorMapConfig(poses="joint"), dr, own)
+    assert g.stats["closures_accepted"] == len(own)
+    for i, T in enumerate(truth):
+        g.add_submap(i, 10**6 + i, T, travelled_m=25.0 * i)
+    assert abs(g.dr_bias().course_rad) < np.radians(0.01)  # the prior's 3 deg shear is not this mission's
 
 
 def test_graph_keeps_the_correct_prior_closures_against_agreeing_wrong_ones():

@@ -91,7 +91,7 @@ class ClosureSelection:
 
     def _distortion_factors(self, lc: LoopClosure) -> tuple:
         """The closure's DR-distortion measurement (course bias, scale error) as a factor on this mission's bias:
-        () without one, with the bias off or a Gauss-Markov bias, or onto a prior map (another vehicle run)."""
+        () without one, with the bias off or a Gauss-Markov bias, onto a prior map or within one (another run)."""
         c = self.config
         d, C = lc.distortion, lc.distortion_covariance
         if (c.distortion_bias == "off" or not c.dr_bias or c.dr_bias_correlation_s > 0.0 or lc.target_map
@@ -103,8 +103,10 @@ class ClosureSelection:
             log.warning("loop closure %s -> %s: unusable distortion %s / %s; its bias measurement is left out",
                         lc.source_id, lc.target_id, d, C)
             return ()
-        course_only = c.distortion_bias == "course"
         i_s, i_t = self._index[lc.source_id], self._index[lc.target_id]
+        if min(i_s, i_t) < self._first:  # a joint prior map's own closure: another run's DR, another bias
+            return ()
+        course_only = c.distortion_bias == "course"
         gain = distortion_drift_gain(self._yaw(i_s), self._speed(i_s), self._yaw(i_t), self._speed(i_t))
         if gain is None:
             log.info("loop closure %s -> %s: submaps near anti-parallel (or no speed); its distortion is not used "
