@@ -14,6 +14,7 @@ from bathy_lc_ros.backend import PoseGraph
 from bathy_lc_ros.backend.dr_bias import (bias_key, bias_relative_covariance, bias_sigmas, corrected_increment,
                                           bias_prior, distortion_bias_factor, dr_bias_factor, increment_error)
 from bathy_lc_ros.config.backend import BackendConfig
+from bathy_lc_ros.products.report import _bias_text
 from bathy_lc_ros.types import LoopClosure
 
 NS = 1_000_000_000
@@ -329,7 +330,10 @@ def test_closures_distortion_carries_the_drift_s_share_and_the_bias_is_still_fou
     mean_share = np.abs(np.mean(shares, axis=0))
     print(f"drift's share {np.degrees(mean_share[0]):.2f} deg / {mean_share[1] * 100:.2f} %; estimated course "
           f"{math.degrees(est.course_rad):.3f} deg, scale {est.scale * 100:.3f} %")
-    assert pg.stats["closures_accepted"] == 4
+    assert pg.stats["closures_accepted"] == 4 and pg.stats["dr_bias"]["distortion_measurements"] == 4
+    assert abs(pg.stats["dr_bias"]["distortion_error"]["shear_deg"]) < 0.1  # the measurements agree with the model
+    text = _bias_text(pg.stats["dr_bias"])  # the row `process` prints
+    assert f"course {math.degrees(est.course_rad):+.2f} deg" in text and "4 closures measure it" in text, text
     assert mean_share[0] > math.radians(0.2) and mean_share[1] > 0.002  # reading it as the bias would be wrong
     assert abs(math.degrees(est.course_rad) - course) < 0.1 and abs(est.scale - scale) < 0.001
 

@@ -425,7 +425,8 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
         """submaps; closures_accepted (in the graph now); closures_rejected {reason: n}: refusals per call
         (unknown_submap, self_loop, duplicate, bad_pose, bad_covariance, update_failed), the pooled closures held
         out now (pcm_inconsistent, inconsistent_with_graph) and removals (removed:<reason>); update_failures;
-        dr_bias (this mission's estimate: scale, course_deg, drift_mps) when ``dr_bias`` is on; dr_scale (the
+        dr_bias (this mission's estimate: scale, course_deg, drift_mps; with ``distortion_bias``: the closures in the
+        graph that measure it by their distortion and the shared systematic error) when ``dr_bias`` is on; dr_scale (the
         sigma factors in force on the DR random walk and bias prior, the latest learned pair, the evidence, rebuilds)
         when ``dr_scale_learning`` is on (dr_scale.py)."""
         rejected = Counter(self._rejected)
@@ -445,6 +446,11 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
         if bias is not None:
             out["dr_bias"] = {"scale": bias.scale, "course_deg": float(np.degrees(bias.course_rad)),
                               "drift_mps": list(bias.drift_mps)}
+            if self.config.distortion_bias != "off":  # the closures in the graph that measure it by their distortion
+                out["dr_bias"]["distortion_measurements"] = sum(bool(self._closures[k].extra) for k in self._kept)
+                if self._estimate.exists(distortion_error_key(0)):
+                    e = self._estimate.atVector(distortion_error_key(0))
+                    out["dr_bias"]["distortion_error"] = {"shear_deg": float(np.degrees(e[0])), "stretch": float(e[1])}
         return out
 
 

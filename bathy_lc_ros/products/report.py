@@ -69,6 +69,15 @@ def _rejected(det: dict) -> str:
     return f"{sum(rej.values())} ({', '.join(f'{k} {v}' for k, v in sorted(rej.items()))})" if rej else "0"
 
 
+def _bias_text(b: dict) -> str:
+    """The back-end's DR bias (graph stats 'dr_bias') in one line: scale %, course deg, drift mm/s."""
+    text = (f"scale {b['scale'] * 100:+.2f} %, course {b['course_deg']:+.2f} deg, drift "
+            f"({b['drift_mps'][0] * 1000:+.1f}, {b['drift_mps'][1] * 1000:+.1f}) mm/s")
+    if "distortion_measurements" in b:
+        text += f"; {b['distortion_measurements']} closures measure it by their submaps' distortion"
+    return text
+
+
 def print_summary(summary: dict) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -89,6 +98,9 @@ def print_summary(summary: dict) -> None:
     if summary["consistency_rms_before_mean_m"] is not None:
         rows.append(("consistency RMS before → after",
                      f"{summary['consistency_rms_before_mean_m']:.2f} m → {summary['consistency_rms_after_mean_m']:.2f} m"))
+    bias = summary.get("backend", {}).get("dr_bias")
+    if bias:
+        rows.append(("DR bias (estimated)", _bias_text(bias)))
     rows += [(f"time: {k}", f"{v:.1f} s") for k, v in summary["timings_s"].items()]
     rows.append(("wall time / real-time factor", f"{summary['wall_time_s']:.1f} s / "
                  f"{summary['real_time_factor'] or 0:.0f}x"))
