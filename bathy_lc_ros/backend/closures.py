@@ -94,8 +94,7 @@ class ClosureSelection:
         () without one, with the bias off or a Gauss-Markov bias, onto a prior map or within one (another run)."""
         c = self.config
         d, C = lc.distortion, lc.distortion_covariance
-        if (c.distortion_bias == "off" or not c.dr_bias or c.dr_bias_correlation_s > 0.0 or lc.target_map
-                or d is None or C is None):
+        if not self._distortion_measures_bias() or lc.target_map or d is None or C is None:
             return ()
         d, C = np.asarray(d, dtype=float), np.asarray(C, dtype=float)
         if d.shape != (2,) or C.shape != (2, 2) or not (np.all(np.isfinite(d)) and np.all(np.isfinite(C))) \
@@ -107,7 +106,8 @@ class ClosureSelection:
         if min(i_s, i_t) < self._first:  # a joint prior map's own closure: another run's DR, another bias
             return ()
         course_only = c.distortion_bias == "course"
-        gain = distortion_drift_gain(self._yaw(i_s), self._speed(i_s), self._yaw(i_t), self._speed(i_t))
+        n_s, n_t = self._nodes[i_s], self._nodes[i_t]
+        gain = distortion_drift_gain(self._heading(n_s), self._speed(i_s), self._heading(n_t), self._speed(i_t))
         if gain is None:
             log.info("loop closure %s -> %s: submaps near anti-parallel (or no speed); its distortion is not used "
                      "as a bias measurement", lc.source_id, lc.target_id)
@@ -117,8 +117,16 @@ class ClosureSelection:
         key_e = distortion_error_key(0) if self._distortion_error_sigmas() is not None else None
         return (distortion_bias_factor(bias_key(0), d, self._robust(noise), course_only, gain, key_e),)
 
-    def _yaw(self, i: int) -> float:
-        T = self._nodes[i].T_odom_submap
+    def _distortion_measures_bias(self) -> bool:
+        """Closures' distortion is a measurement of this mission's DR bias: ``distortion_bias`` on, with a constant
+        ``dr_bias`` (not a Gauss-Markov one)."""
+        c = self.config
+        return c.distortion_bias != "off" and c.dr_bias and c.dr_bias_correlation_s <= 0.0
+
+    @staticmethod
+    def _heading(node) -> float:
+        """DR heading (ENU yaw, rad) of a submap node's frame."""
+        T = node.T_odom_submap
         return float(np.arctan2(T[1, 0], T[0, 0]))
 
     def _speed(self, i: int) -> float:

@@ -186,22 +186,17 @@ def distortion_bias_factor(key_b: int, distortion: np.ndarray, noise: gtsam.nois
     z = np.array([shear, stretch])
     n = 1 if course_only else 2
     J, z = J[:n].copy(), z[:n]
-    if key_e is None:
-        def error(this, values: gtsam.Values, H) -> np.ndarray:
-            if H is not None:
-                H[0] = J
-            return J @ values.atVector(key_b) - z
+    E = np.eye(2)[:n].copy()  # d error / d systematic error
 
-        return gtsam.CustomFactor(noise, [key_b], error)
-    E = np.eye(2)[:n].copy()
-
-    def error_e(this, values: gtsam.Values, H) -> np.ndarray:
+    def error(this, values: gtsam.Values, H) -> np.ndarray:
         if H is not None:
             H[0] = J
-            H[1] = E
-        return J @ values.atVector(key_b) + E @ values.atVector(key_e) - z
+            if key_e is not None:
+                H[1] = E
+        r = J @ values.atVector(key_b) - z
+        return r if key_e is None else r + E @ values.atVector(key_e)
 
-    return gtsam.CustomFactor(noise, [key_b, key_e], error_e)
+    return gtsam.CustomFactor(noise, [key_b] if key_e is None else [key_b, key_e], error)
 
 
 def bias_sigmas(scale_sigma: float, course_sigma_deg: float, drift_sigma_mps: float) -> np.ndarray:

@@ -139,7 +139,7 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
         closures' distortion is not used as a bias measurement or taken as independent."""
         c = self.config
         sig = np.array([np.radians(c.distortion_bias_systematic_deg), c.distortion_bias_systematic_scale])
-        if c.distortion_bias == "off" or not c.dr_bias or c.dr_bias_correlation_s > 0.0 or not np.all(sig > 0.0):
+        if not self._distortion_measures_bias() or not np.all(sig > 0.0):
             return None
         return sig
 
@@ -180,9 +180,8 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
         noise = self._dr_noise(dist, mission)
         if c.dr_bias:
             kb = self._bias_block_key(mission, (prev.stamp_ns + node.stamp_ns) // 2, graph, values)
-            yaw = float(np.arctan2(prev.T_odom_submap[1, 0], prev.T_odom_submap[0, 0]))
-            return dr_bias_factor(_key(prev.id), _key(node.id), kb, Z, yaw, (node.stamp_ns - prev.stamp_ns) * 1e-9,
-                                  noise)
+            return dr_bias_factor(_key(prev.id), _key(node.id), kb, Z, self._heading(prev),
+                                  (node.stamp_ns - prev.stamp_ns) * 1e-9, noise)
         return gtsam.BetweenFactorPose3(_key(prev.id), _key(node.id), _pose3(Z), noise)
 
     def dr_bias(self, mission: int = 0, stamp_ns: int | None = None):
