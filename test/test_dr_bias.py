@@ -82,20 +82,35 @@ def _lawnmower(scale, course_deg, drift, speed=2.0, step=50.0):
     return gt, dr, t, np.cumsum(seg)
 
 
-def _run(cfg, gt, dr, t, travel):
-    pg = PoseGraph(cfg)
-    cross = range(len(gt) - 7, len(gt))
+def _fly_with_crossings(pg, gt, dr, t, travel, distortion=None, sigmas=None) -> list:
+    """Add the lawnmower's submaps to ``pg`` and, from the last line, closures onto the line submaps within 30 m
+    (true relative poses); ``distortion(k, j)``: each closure's (shear, stretch) or None, with covariance
+    diag(``sigmas``^2). The closures' (source, target) pairs."""
     cov = np.diag([0.05 ** 2] * 3 + [math.radians(0.05) ** 2] * 3)
+    pairs = []
     for k in range(len(gt)):
         pg.add_submap(k, int(t[k] * NS), dr[k], travelled_m=float(travel[k]))
-        if k in cross:  # closures onto the line submaps within 30 m (true relative poses)
-            for j in range(len(gt) - 7):
-                if np.linalg.norm(gt[j][:2, 3] - gt[k][:2, 3]) < 30.0:
-                    pg.add_loop_closure(LoopClosure(k, j, int(t[k] * NS), int(t[j] * NS), geo.inv(gt[j]) @ gt[k],
-                                                    cov, 100, 0.0, 0.0))
+        if k < len(gt) - 7:
+            continue
+        for j in range(len(gt) - 7):
+            if np.linalg.norm(gt[j][:2, 3] - gt[k][:2, 3]) < 30.0:
+                d = None if distortion is None else distortion(k, j)
+                pg.add_loop_closure(LoopClosure(k, j, int(t[k] * NS), int(t[j] * NS), geo.inv(gt[j]) @ gt[k], cov,
+                                                100, 0.0, 0.0, distortion=d,
+                                                distortion_covariance=None if d is None else np.diag(sigmas ** 2)))
+                pairs.append((k, j))
+    return pairs
+
+
+def _ate(pg, gt) -> float:
     P = pg.optimized_poses()
-    err = [np.linalg.norm(P[k][:2, 3] - gt[k][:2, 3]) for k in range(len(gt))]
-    return float(np.sqrt(np.mean(np.square(err)))), pg
+    return float(np.sqrt(np.mean([np.linalg.norm(P[k][:2, 3] - gt[k][:2, 3]) ** 2 for k in range(len(gt))])))
+
+
+def _run(cfg, gt, dr, t, travel):
+    pg = PoseGraph(cfg)
+    _fly_with_crossings(pg, gt, dr, t, travel)
+    return _ate(pg, gt), pg
 
 
 def test_bias_from_crossing_closures_corrects_the_whole_mission():
@@ -264,23 +279,13 @@ def test_closures_distortion_measures_the_similarity_that_relative_poses_cannot_
     sig = np.array([math.radians(0.3), 0.003])
 
     def run(cfg, with_distortion):
+        def measured(k, j):  # drawn for every closure, attached or not
+            d = np.array([math.radians(0.4), 0.004]) + rng.normal(0.0, sig)
+            return d if with_distortion else None
+
         pg = PoseGraph(cfg)
-        cov = np.diag([0.05 ** 2] * 3 + [math.radians(0.05) ** 2] * 3)
-        pairs = []
-        for k in range(len(gt)):
-            pg.add_submap(k, int(t[k] * NS), dr[k], travelled_m=float(travel[k]))
-            if k < len(gt) - 7:
-                continue
-            for j in range(len(gt) - 7):
-                if np.linalg.norm(gt[j][:2, 3] - gt[k][:2, 3]) < 30.0:
-                    d = np.array([math.radians(0.4), 0.004]) + rng.normal(0.0, sig)
-                    pg.add_loop_closure(LoopClosure(k, j, int(t[k] * NS), int(t[j] * NS), geo.inv(gt[j]) @ gt[k],
-                                                    cov, 100, 0.0, 0.0, distortion=d if with_distortion else None,
-                                                    distortion_covariance=np.diag(sig ** 2)))
-                    pairs.append((k, j))
-        P = pg.optimized_poses()
-        e = [np.linalg.norm(P[k][:2, 3] - gt[k][:2, 3]) for k in range(len(gt))]
-        return float(np.sqrt(np.mean(np.square(e)))), pg, pairs
+        pairs = _fly_with_crossings(pg, gt, dr, t, travel, measured, sig)
+        return _ate(pg, gt), pg, pairs
 
     ate_plain, pg_plain, _ = run(BackendConfig(distortion_bias="course_scale"), False)
     ate_off, _, _ = run(BackendConfig(distortion_bias="off"), True)
@@ -311,21 +316,16 @@ def test_closures_distortion_carries_the_drift_s_share_and_the_bias_is_still_fou
     gt, dr, t, travel = _lawnmower(scale=scale, course_deg=course, drift=tuple(drift))
     rng = np.random.default_rng(4)
     sig = np.array([math.radians(0.1), 0.001])
-    pg = PoseGraph(BackendConfig(distortion_bias="course_scale"))
-    cov = np.diag([0.05 ** 2] * 3 + [math.radians(0.05) ** 2] * 3)
     shares = []
     yaw = [math.atan2(T[1, 0], T[0, 0]) for T in gt]
-    for k in range(len(gt)):
-        pg.add_submap(k, int(t[k] * NS), dr[k], travelled_m=float(travel[k]))
-        if k < len(gt) - 7:
-            continue
-        for j in range(len(gt) - 7):
-            if np.linalg.norm(gt[j][:2, 3] - gt[k][:2, 3]) < 30.0:
-                share = distortion_drift_gain(yaw[k], 2.0, yaw[j], 2.0) @ drift
-                shares.append(share)
-                d = np.array([math.radians(course), scale]) + share + rng.normal(0.0, sig)
-                pg.add_loop_closure(LoopClosure(k, j, int(t[k] * NS), int(t[j] * NS), geo.inv(gt[j]) @ gt[k], cov,
-                                                100, 0.0, 0.0, distortion=d, distortion_covariance=np.diag(sig ** 2)))
+
+    def measured(k, j):  # the drift's share at the true headings and speed
+        share = distortion_drift_gain(yaw[k], 2.0, yaw[j], 2.0) @ drift
+        shares.append(share)
+        return np.array([math.radians(course), scale]) + share + rng.normal(0.0, sig)
+
+    pg = PoseGraph(BackendConfig(distortion_bias="course_scale"))
+    _fly_with_crossings(pg, gt, dr, t, travel, measured, sig)
     est = pg.dr_bias()
     mean_share = np.abs(np.mean(shares, axis=0))
     print(f"drift's share {np.degrees(mean_share[0]):.2f} deg / {mean_share[1] * 100:.2f} %; estimated course "
