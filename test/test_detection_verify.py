@@ -371,3 +371,41 @@ def test_distortion_stands_out_only_beyond_its_noise():
     assert not _stands_out(np.array([0.01, 0.005]), cov, 4.0)  # 1 + 1 = 2
     assert not _stands_out(np.array([1.0, 1.0]), None, 4.0)
     assert _stands_out(np.array([0.0, 0.0]), None, 0.0)
+
+
+def _egg_loop(chain_prior: bool):
+    """Periodic seabed (EGG, 25 m), the detector's own DR model 3 % of distance: over the 3000 m loop DR is
+    uncertain by ~50 m, so GICP's pose has rivals one wavelength away. Submap 1 (just before the source, 10 m of
+    travel) closed onto the target already (its true pose, as if verified): chained through it, the source's prior
+    is uncertain by ~3 m. → (the source's verdict statuses, its closures, the detector, the true T_target_source)."""
+    from bathy_lc_ros.config.drift import DriftConfig
+    from bathy_lc_ros.detection.detector import LoopClosureDetector
+    from bathy_lc_ros.config.detection import CandidateConfig, MatchingConfig
+
+    rng = np.random.default_rng(4)
+    T_t = geo.make_T(geo.rot_z(0.2), [0.0, 0.0, -30.0])
+    T_b, T_s = (geo.make_T(geo.rot_z(1.1), [x, y, -30.0]) for x, y in ((36.0, 11.0), (40.0, 15.0)))
+    E = geo.make_T(geo.rot_z(np.radians(0.5)), [9.0, -6.0, 0.0])  # DR's error, alike for b and s
+    t = Submap(0, 10**9, T_t, 0, 0, cloud(EGG, rng, T_t).astype(np.float32), 0.0)
+    b = Submap(1, 2 * 10**9, E @ T_b, 0, 0, cloud(EGG, rng, T_b).astype(np.float32), 2990.0)
+    s = Submap(2, 3 * 10**9, E @ T_s, 0, 0, cloud(EGG, rng, T_s).astype(np.float32), 3000.0)
+    cfg = DetectionConfig(matching=MatchingConfig(mode="none"), candidates=CandidateConfig(exclude_last_k=1),
+                          verification=VerificationConfig(chain_prior=chain_prior))
+    det = LoopClosureDetector(cfg, None, drift=DriftConfig(horizontal_fraction=0.03))
+    assert det.add_submap(t) == []
+    det.add_submap(b)  # its own closure is as ambiguous as the source's; given as verified:
+    if chain_prior:
+        det.chain.add(0, 1, geo.inv(T_t) @ T_b, np.diag([0.3, 0.3, 0.1, 1e-3, 1e-3, 2e-3]) ** 2, 0.0, 2990.0)
+    closures = det.add_submap(s)
+    return [v.status for v in det.last_verdicts], closures, det, geo.inv(T_t) @ T_s
+
+
+def test_a_periodic_pair_ambiguous_under_dr_closes_under_the_prior_chained_through_a_neighbour_s_closure():
+    statuses, closures, det, _ = _egg_loop(chain_prior=False)
+    assert statuses == ["ambiguous"] and closures == [] and det.chain is None
+    statuses, closures, det, T_true = _egg_loop(chain_prior=True)
+    assert statuses == ["closure"] and len(closures) == 1, statuses
+    assert det.stats.chain_registrations == 1 and det.stats.chain_closures == 1
+    err_m, err_deg = geo.pose_error(closures[0].T_target_source, T_true)
+    assert err_m < 0.5 and err_deg < 0.5
+    assert len(det.chain) == 1  # a chained closure is never chained through in turn

@@ -272,6 +272,17 @@ class VerificationConfig:
                                         "this times its pose's (none searched: DR pins it). Measured (SIMULATION, "
                                         "sand waves seeds 1-2): the two weak closures half a crest spacing off "
                                         "(9 m, 12 m) had ratios 1.22 / 1.54; low-relief ones mostly > 2")
+    chain_prior: bool = param(True, help="a candidate the DR prior rejected is verified again under the prior "
+                              "through a verified closure nearby (verification/chain.py: DR from the target to "
+                              "that closure's target, the closure, DR from its source to this source), when that "
+                              "is at most chain_max_sigma_fraction of DR's horizontal sigma: every gate, the "
+                              "ambiguity test's plausible rivals and the search reach then use it, GICP starts from "
+                              "it too. Only closures verified under DR's prior are chained through (no closure "
+                              "chains on a chained one). Not used onto prior maps")
+    chain_max_leg_m: float = param(1500.0, min=1.0, help="chain_prior: the closure chained through lies within "
+                                   "this travel of the target and of the source")
+    chain_max_sigma_fraction: float = param(0.5, min=0.0, max=1.0, help="chain_prior: used only when its "
+                                            "horizontal sigma is at most this times DR's for the pair")
     max_yaw_sigma_deg: float = param(1.5, min=0.01, help="degenerate: the published yaw is less certain than this")
     resolution_min_z: float = param(0.0, min=0.0, help="> 0: unresolved: moved level along its weakest horizontal "
                                     "direction by each of resolution_shifts_m, both ways, the pose never fits worse "

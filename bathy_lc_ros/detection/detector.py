@@ -23,6 +23,7 @@ from .candidates import CentreIndex
 from ..verification.surface import Surface, build_surface
 from .matching import check_features, match_features
 from .prior_map import PriorMapSearch
+from ..verification.chain import ClosureChain
 from ..verification.drift import DriftScale, horizontal_sigma
 from .verify import PairVerifier
 
@@ -41,6 +42,8 @@ class DetectorStats:
     candidates_accepted: int = 0  # with >= min_matches
     dr_fallback_registrations: int = 0  # registered in the fallback (nearest DR first) after no candidate verified
     retarget_registrations: int = 0  # registered because a closure predicted they overlap its source better
+    chain_registrations: int = 0  # verified again under a prior chained through a nearby closure (chain_prior)
+    chain_closures: int = 0  # of the closures, verified only under that chained prior
     closures: int = 0  # loop closures returned
     prior_candidates_tested: int = 0  # prior-map candidates whose features were matched
     prior_closures: int = 0  # of the closures, onto a prior map
@@ -94,6 +97,8 @@ class LoopClosureDetector:
         self._recent: deque[int] = deque(maxlen=max(config.candidates.exclude_last_k, 1))
         self._min_travelled = float("inf")
         self.prior = PriorMapSearch(self.track, prior_map, self._verifier.gate)
+        # closures verified under DR's prior: a tighter prior for the pairs near them (verification/chain.py)
+        self.chain = ClosureChain(self.track, v.chain_max_leg_m) if v.chain_prior else None
 
     def __len__(self) -> int:
         return len(self._submaps)
@@ -157,12 +162,23 @@ class LoopClosureDetector:
                   score: float = float("nan"), C_dr: np.ndarray | None = None,
                   max_sigma_m: float = float("inf"), extra_inits=()) -> None:
         t0 = time.perf_counter()
-        if C_dr is None:  # within the mission: the drift model, scaled by what the closures so far showed
+        within = C_dr is None  # within the mission (else onto a prior map, C_dr given)
+        if within:  # the drift model, scaled by what the closures so far showed
             C_dr = self.track.relative_covariance(t.id, s.id) * self.stats.dr_sigma_scale ** 2
         surface = self._surface(t)
         self.stats._add("verification", time.perf_counter() - t0)
         before = dict(self._verifier.time_s)
         v = self._verifier.verify(s, t, m, n_matches, C_dr, surface, extra_inits)
+        chained = False
+        if v.closure is None and within and self.chain is not None:
+            cp = self.chain.prior(t.id, s.id, t.travelled_m, s.travelled_m, self.stats.dr_sigma_scale ** 2)
+            frac = self.config.verification.chain_max_sigma_fraction
+            if cp is not None and horizontal_sigma(cp.covariance) <= frac * horizontal_sigma(C_dr):
+                self.stats.chain_registrations += 1
+                vc = self._verifier.verify(s, t, m, n_matches, cp.covariance, surface, extra_inits,
+                                           T_prior=cp.T_target_source, prior_origin="chain")
+                if vc.closure is not None:
+                    v, chained = vc, True
         for k, dt in self._verifier.time_s.items():
             self.stats._add(k, dt - before.get(k, 0.0))
         self.last_verdicts.append(v)
@@ -170,6 +186,10 @@ class LoopClosureDetector:
             return self._reject(t.id, n_matches, v.status, v.rms_before, v.rms_after, score)
         if horizontal_sigma(v.closure.covariance) > max_sigma_m:
             return self._reject(t.id, n_matches, "degenerate", v.rms_before, v.rms_after, score)
+        if chained:
+            self.stats.chain_closures += 1
+        elif within and self.chain is not None:
+            self.chain.add(t.id, s.id, v.closure.T_target_source, v.closure.covariance, t.travelled_m, s.travelled_m)
         out.append(v.closure)
         self.stats.closures += 1
         self.last_outcomes.append(CandidateOutcome(t.id, n_matches, "closure", v.closure.consistency_rms_before,

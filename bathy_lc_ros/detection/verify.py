@@ -108,7 +108,8 @@ class PairVerifier:
         self.time_s[key] = self.time_s.get(key, 0.0) + time.perf_counter() - t0
 
     # ------------------------------------------------------------------ hypotheses
-    def _coarse(self, s: Submap, t: Submap, m, T_prior: np.ndarray) -> tuple[list[tuple[str, np.ndarray]], str]:
+    def _coarse(self, s: Submap, t: Submap, m, T_prior: np.ndarray, prior_origin: str = "dr"
+                ) -> tuple[list[tuple[str, np.ndarray]], str]:
         cfg, v = self.cfg, self.cfg.verification
         inits: list[tuple[str, np.ndarray]] = []
         status = "ransac_failed"
@@ -125,7 +126,7 @@ class PairVerifier:
                 inits.append((f"ransac{k}", T))
             self._t("coarse", t0)
         if v.try_dr_prior:
-            inits.append(("dr", T_prior))
+            inits.append((prior_origin, T_prior))
         return inits, status
 
     def _refine(self, origin: str, T_init: np.ndarray, Ps: np.ndarray, Pt: np.ndarray, Pfit: np.ndarray,
@@ -175,16 +176,20 @@ class PairVerifier:
 
     # ------------------------------------------------------------------ verification
     def verify(self, s: Submap, t: Submap, m, n_matches: int, C_dr: np.ndarray, surface: Surface,
-               extra_inits: list[tuple[str, np.ndarray]] = ()) -> Verdict:
-        """``extra_inits``: more (origin, T_target_source) initial poses for GICP (a neighbour's closure, chained)."""
+               extra_inits: list[tuple[str, np.ndarray]] = (), T_prior: np.ndarray | None = None,
+               prior_origin: str = "dr") -> Verdict:
+        """``extra_inits``: more (origin, T_target_source) initial poses for GICP (a neighbour's closure, chained).
+        ``T_prior``: the prior relative pose that ``C_dr`` is the covariance of, instead of DR's (a closure chained
+        through a verified one, verification/chain.py); GICP starts from it as hypothesis ``prior_origin``."""
         v = self.cfg.verification
-        T_prior = inv(t.T_odom_submap) @ s.T_odom_submap
+        if T_prior is None:
+            T_prior = inv(t.T_odom_submap) @ s.T_odom_submap
         Ps, Pt = np.asarray(s.points, dtype=float), np.asarray(t.points, dtype=float)
         self._pair, self._distorted, self._pair_points = None, False, (s.points, t.points)
         self._fine_tried = (None, None)
         Pfit = Ps[::2]
         self._min_overlap = max(int(v.min_overlap_fraction * len(Pfit)), 12)
-        inits, coarse_status = self._coarse(s, t, m, T_prior)
+        inits, coarse_status = self._coarse(s, t, m, T_prior, prior_origin)
         inits += list(extra_inits)
         hyps: list[Hypothesis] = []
         self._add(inits, hyps, Ps, Pt, Pfit, surface, T_prior, C_dr)
@@ -317,7 +322,8 @@ class PairVerifier:
             min_overlap = max(min_overlap, v.correlation_min_fit_overlap * len(Pfit))
         if best.fit.overlap < min_overlap:
             return Verdict("too_few_overlap_cells", None, best, hyps, None)
-        before = fit_score(surface, Pfit, T_prior, v.fit_tau_m, v.fit_max_dist_m)
+        T_dr = inv(t.T_odom_submap) @ s.T_odom_submap  # better than DR, whatever the prior (a chained one: DR + a
+        before = fit_score(surface, Pfit, T_dr, v.fit_tau_m, v.fit_max_dist_m)  # closure, often right already)
         if cc.require_improvement and before.overlap >= self._min_overlap and not best.fit.cost < before.cost:
             return Verdict("no_improvement", None, best, hyps, None, before.rms, best.fit.rms)
         T_pub, surf_pub, Pfit_pub, dist = T, surface, Pfit, None

@@ -90,6 +90,8 @@ def print_summary(summary: dict) -> None:
             ("candidates tested", summary["detector"].get("candidates_tested", "-")),
             ("registered in the DR-nearest fallback", summary["detector"].get("dr_fallback_registrations", "-")),
             ("registered to retarget (better overlap)", summary["detector"].get("retarget_registrations", "-")),
+            ("re-verified under a chained prior (closures)",
+             f"{summary['detector'].get('chain_registrations', '-')} ({summary['detector'].get('chain_closures', '-')})"),
             ("closures accepted", summary["closures_accepted"]),
             ("closures rejected (detector)", _rejected(summary["detector"])),
             ("closures rejected (back-end)", summary["closures_rejected_by_backend"]),

@@ -72,6 +72,12 @@ class DriftTrack:
         self._S[pose_id], self._T[pose_id] = S, T_odom
         self._last = (pose_id, T_odom, None if travelled_m is None else float(travelled_m))
 
+    def pose(self, pose_id: int) -> np.ndarray:
+        """(4, 4) odom-frame pose of ``pose_id`` as added."""
+        if pose_id not in self._T:
+            raise KeyError(f"pose {pose_id} is not on the track")
+        return self._T[pose_id]
+
     def relative_covariance(self, i: int, j: int) -> np.ndarray:
         """(6, 6) DR covariance of T_i^-1 T_j, right perturbation in j's frame (either order of addition)."""
         if i not in self._S or j not in self._S:

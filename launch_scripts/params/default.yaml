@@ -143,6 +143,9 @@
         max_horizontal_sigma_m: 2.5
         weak_closure_sigma_m: 1.5
         weak_landscape_ratio: 2.0
+        chain_prior: true
+        chain_max_leg_m: 1500.0
+        chain_max_sigma_fraction: 0.5
         max_yaw_sigma_deg: 1.5
         resolution_min_z: 0.0
         resolution_shifts_m:

@@ -1,0 +1,99 @@
+"""The prior chained through a verified closure (verification/chain.py): its covariance against Monte Carlo of the
+composed perturbations, its pose against the truth on a drifting track, the anchor it picks and when it has none."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bathy_lc_ros import geometry as geo
+from bathy_lc_ros.config.drift import DriftConfig
+from bathy_lc_ros.verification.chain import ClosureChain, chain_pose
+from bathy_lc_ros.verification.drift import DriftModel, DriftTrack, horizontal_sigma
+
+
+def _perturb(T, C, rng):
+    """T exp(xi), xi ~ N(0, C) (translation and rotation parts exponentiated separately: first order alike)."""
+    xi = rng.multivariate_normal(np.zeros(6), C)
+    return T @ geo.make_T(geo.so3_exp(xi[3:]), xi[:3])
+
+
+def test_chained_covariance_matches_monte_carlo_of_the_composed_perturbations():
+    rng = np.random.default_rng(3)
+    T_ta = geo.make_T(geo.rot_z(0.4), [60.0, -10.0, 0.5])
+    T_ab = geo.make_T(geo.rot_z(2.9), [30.0, 45.0, -1.0])  # a crossing line: source near-opposite heading
+    T_bs = geo.make_T(geo.rot_z(-0.1), [120.0, 3.0, 0.2])
+    C_ta = np.diag([0.8, 0.5, 0.1, 1e-5, 1e-5, np.radians(0.3)]) ** 2
+    C_ab = np.diag([0.6, 1.2, 0.2, 1e-4, 1e-4, np.radians(0.4)]) ** 2
+    C_bs = np.diag([1.0, 0.7, 0.1, 1e-5, 1e-5, np.radians(0.5)]) ** 2
+    T, C = chain_pose(T_ta, C_ta, T_ab, C_ab, T_bs, C_bs)
+    assert np.allclose(T, T_ta @ T_ab @ T_bs)
+    D = np.array([geo.se3_delta(T, _perturb(T_ta, C_ta, rng) @ _perturb(T_ab, C_ab, rng) @ _perturb(T_bs, C_bs, rng))
+                  for _ in range(20000)])
+    C_mc = np.cov(D.T)
+    sd = np.sqrt(np.diag(C))
+    # the horizontal block and yaw within 5 % (sampling error ~1 %; first order: the yaw lever arm dominates)
+    idx = [0, 1, 5]
+    assert np.allclose(C_mc[np.ix_(idx, idx)] / np.outer(sd[idx], sd[idx]),
+                       C[np.ix_(idx, idx)] / np.outer(sd[idx], sd[idx]), atol=0.05)
+    assert np.allclose(np.sqrt(np.diag(C_mc))[idx], sd[idx], rtol=0.05)
+    # the 120 m leg after the closure turns its yaw sigma into metres across: more than any term alone
+    assert horizontal_sigma(C) > max(horizontal_sigma(C_ta), horizontal_sigma(C_ab), horizontal_sigma(C_bs))
+
+
+def _track_with_drift(rng):
+    """Two passes of a line (out along +x, back along -x 30 m aside), 60 m per submap; DR = truth with a heading
+    error that grows along the track. → (track, true poses, DR poses, travel)."""
+    true, travel = [], []
+    for k in range(40):
+        out = k < 20
+        x = 60.0 * k if out else 60.0 * (39 - k)
+        true.append(geo.make_T(geo.rot_z(0.0 if out else np.pi), [x, 0.0 if out else 30.0, -50.0]))
+        travel.append(60.0 * k)
+    dr = [true[0]]
+    for k in range(1, 40):
+        step = geo.inv(true[k - 1]) @ true[k]
+        dr.append(dr[-1] @ geo.make_T(geo.rot_z(np.radians(0.4)), [0, 0, 0]) @ step)  # 0.4 deg per submap
+    track = DriftTrack(DriftModel(DriftConfig(horizontal_fraction=0.02)))
+    for k in range(40):
+        track.add(k, dr[k], travel[k])
+    return track, true, dr, travel
+
+
+def test_the_chained_prior_is_the_truth_where_dr_drifted_and_far_tighter_than_dr():
+    rng = np.random.default_rng(0)
+    track, true, dr, travel = _track_with_drift(rng)
+    chain = ClosureChain(track, max_leg_m=500.0)
+    a, b = 10, 29  # a verified closure: source 29 of the return pass onto target 10 of the way out, exact
+    chain.add(a, b, geo.inv(true[a]) @ true[b], np.diag([0.5, 0.5, 0.1, 1e-3, 1e-3, 1e-3]) ** 2, travel[a], travel[b])
+    t, s = 8, 31  # a pair nearby: two submaps from the anchor on each pass
+    cp = chain.prior(t, s, travel[t], travel[s])
+    assert cp is not None and cp.anchor == (a, b)
+    T_true = geo.inv(true[t]) @ true[s]
+    T_dr = geo.inv(dr[t]) @ dr[s]
+    err_chain = geo.pose_error(cp.T_target_source, T_true)[0]
+    err_dr = geo.pose_error(T_dr, T_true)[0]
+    assert err_dr > 20.0  # DR's heading error over the loop: tens of metres
+    # the chain carries the heading error of the 4 submaps of its legs only (0.4 deg each, over < 200 m of lever)
+    assert err_chain < 0.2 * err_dr
+    sigma_dr = horizontal_sigma(track.relative_covariance(t, s))
+    assert horizontal_sigma(cp.covariance) < 0.5 * sigma_dr
+    # dr_variance_scale widens the legs only: the closure's share stays
+    wide = chain.prior(t, s, travel[t], travel[s], dr_variance_scale=4.0)
+    assert horizontal_sigma(cp.covariance) < horizontal_sigma(wide.covariance) < 2.0 * horizontal_sigma(cp.covariance)
+
+
+def test_the_tightest_anchor_is_picked_and_none_beyond_the_leg_limit():
+    rng = np.random.default_rng(1)
+    track, true, _dr, travel = _track_with_drift(rng)
+    chain = ClosureChain(track, max_leg_m=300.0)
+    C = np.diag([0.5, 0.5, 0.1, 1e-3, 1e-3, 1e-3]) ** 2
+    assert chain.prior(8, 31, travel[8], travel[31]) is None  # no anchor yet
+    for a, b in ((4, 35), (9, 30)):
+        chain.add(a, b, geo.inv(true[a]) @ true[b], C, travel[a], travel[b])
+    assert chain.prior(8, 31, travel[8], travel[31]).anchor == (9, 30)  # 1 submap away on each pass, not 4
+    assert chain.prior(1, 38, travel[1], travel[38]).anchor == (4, 35)
+    assert chain.prior(15, 24, travel[15], travel[24]) is None  # both anchors > 300 m of travel away
+    with pytest.raises(ValueError, match="finite"):
+        chain.add(1, 2, np.full((4, 4), np.nan), C, 0.0, 1.0)
+    with pytest.raises(ValueError, match="max_leg_m"):
+        ClosureChain(track, 0.0)
