@@ -1,0 +1,4 @@
+pipeline:
+  detection:
+    verification:
+      chain_prior: false
