@@ -11,10 +11,19 @@ from bathy_lc_ros.verification.chain import ClosureChain, chain_pose
 from bathy_lc_ros.verification.drift import DriftModel, DriftTrack, horizontal_sigma
 
 
-def _perturb(T, C, rng):
-    """T exp(xi), xi ~ N(0, C) (translation and rotation parts exponentiated separately: first order alike)."""
-    xi = rng.multivariate_normal(np.zeros(6), C)
-    return T @ geo.make_T(geo.so3_exp(xi[3:]), xi[:3])
+def _perturb(T, C, rng, n):
+    """(n, 4, 4) T exp(xi), xi ~ N(0, C) (translation and rotation parts exponentiated separately: first order
+    alike; the rotation by Rodrigues, batched)."""
+    xi = rng.multivariate_normal(np.zeros(6), C, size=n)
+    w = xi[:, 3:]
+    th = np.linalg.norm(w, axis=1)[:, None, None]
+    K = np.zeros((n, 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    K -= K.transpose(0, 2, 1)
+    E = np.tile(np.eye(4), (n, 1, 1))
+    E[:, :3, :3] += np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * (K @ K)
+    E[:, :3, 3] = xi[:, :3]
+    return T @ E
 
 
 def test_chained_covariance_matches_monte_carlo_of_the_composed_perturbations():
@@ -27,8 +36,9 @@ def test_chained_covariance_matches_monte_carlo_of_the_composed_perturbations():
     C_bs = np.diag([1.0, 0.7, 0.1, 1e-5, 1e-5, np.radians(0.5)]) ** 2
     T, C = chain_pose(T_ta, C_ta, T_ab, C_ab, T_bs, C_bs)
     assert np.allclose(T, T_ta @ T_ab @ T_bs)
-    D = np.array([geo.se3_delta(T, _perturb(T_ta, C_ta, rng) @ _perturb(T_ab, C_ab, rng) @ _perturb(T_bs, C_bs, rng))
-                  for _ in range(20000)])
+    n = 20000
+    S = _perturb(T_ta, C_ta, rng, n) @ _perturb(T_ab, C_ab, rng, n) @ _perturb(T_bs, C_bs, rng, n)
+    D = np.array([geo.se3_delta(T, S_k) for S_k in S])
     C_mc = np.cov(D.T)
     sd = np.sqrt(np.diag(C))
     # the horizontal block and yaw within 5 % (sampling error ~1 %; first order: the yaw lever arm dominates)

@@ -169,16 +169,10 @@ class LoopClosureDetector:
         self.stats._add("verification", time.perf_counter() - t0)
         before = dict(self._verifier.time_s)
         v = self._verifier.verify(s, t, m, n_matches, C_dr, surface, extra_inits)
-        chained = False
+        chained = None
         if v.closure is None and within and self.chain is not None:
-            cp = self.chain.prior(t.id, s.id, t.travelled_m, s.travelled_m, self.stats.dr_sigma_scale ** 2)
-            frac = self.config.verification.chain_max_sigma_fraction
-            if cp is not None and horizontal_sigma(cp.covariance) <= frac * horizontal_sigma(C_dr):
-                self.stats.chain_registrations += 1
-                vc = self._verifier.verify(s, t, m, n_matches, cp.covariance, surface, extra_inits,
-                                           T_prior=cp.T_target_source, prior_origin="chain")
-                if vc.closure is not None:
-                    v, chained = vc, True
+            chained = self._verify_chained(s, t, m, n_matches, C_dr, surface, extra_inits)
+            v = chained or v
         for k, dt in self._verifier.time_s.items():
             self.stats._add(k, dt - before.get(k, 0.0))
         self.last_verdicts.append(v)
@@ -186,7 +180,7 @@ class LoopClosureDetector:
             return self._reject(t.id, n_matches, v.status, v.rms_before, v.rms_after, score)
         if horizontal_sigma(v.closure.covariance) > max_sigma_m:
             return self._reject(t.id, n_matches, "degenerate", v.rms_before, v.rms_after, score)
-        if chained:
+        if chained is not None:
             self.stats.chain_closures += 1
         elif within and self.chain is not None:
             self.chain.add(t.id, s.id, v.closure.T_target_source, v.closure.covariance, t.travelled_m, s.travelled_m)
@@ -194,6 +188,20 @@ class LoopClosureDetector:
         self.stats.closures += 1
         self.last_outcomes.append(CandidateOutcome(t.id, n_matches, "closure", v.closure.consistency_rms_before,
                                                    v.closure.consistency_rms_after, score))
+
+    def _verify_chained(self, s: Submap, t: Submap, m, n_matches: int, C_dr: np.ndarray, surface: Surface,
+                        extra_inits):
+        """The pair verified again under the prior chained through a verified closure nearby (chain_prior), when
+        there is one at most chain_max_sigma_fraction of DR's sigma ``C_dr``: its Verdict if that is a closure,
+        else None."""
+        cp = self.chain.prior(t.id, s.id, t.travelled_m, s.travelled_m, self.stats.dr_sigma_scale ** 2)
+        frac = self.config.verification.chain_max_sigma_fraction
+        if cp is None or horizontal_sigma(cp.covariance) > frac * horizontal_sigma(C_dr):
+            return None
+        self.stats.chain_registrations += 1
+        v = self._verifier.verify(s, t, m, n_matches, cp.covariance, surface, extra_inits,
+                                  T_prior=cp.T_target_source, prior_origin="chain")
+        return v if v.closure is not None else None
 
     def _learn_dr_scale(self, s: Submap, closures: list[LoopClosure]) -> None:
         """Each closure of ``s`` within the mission tells how far DR really was off (verification.dr_scale_learning)."""
