@@ -390,7 +390,7 @@ def _egg_loop(chain_prior: bool):
     b = Submap(1, 2 * 10**9, E @ T_b, 0, 0, cloud(EGG, rng, T_b).astype(np.float32), 2990.0)
     s = Submap(2, 3 * 10**9, E @ T_s, 0, 0, cloud(EGG, rng, T_s).astype(np.float32), 3000.0)
     cfg = DetectionConfig(matching=MatchingConfig(mode="none"), candidates=CandidateConfig(exclude_last_k=1),
-                          verification=VerificationConfig(chain_prior=chain_prior))
+                          verification=VerificationConfig(chain_prior=chain_prior, chain_min_checks=0))
     det = LoopClosureDetector(cfg, None, drift=DriftConfig(horizontal_fraction=0.03))
     assert det.add_submap(t) == []
     det.add_submap(b)  # its own closure is as ambiguous as the source's; given as verified:

@@ -87,9 +87,6 @@ def test_the_chained_prior_is_the_truth_where_dr_drifted_and_far_tighter_than_dr
     assert err_chain < 0.2 * err_dr
     sigma_dr = horizontal_sigma(track.relative_covariance(t, s))
     assert horizontal_sigma(cp.covariance) < 0.5 * sigma_dr
-    # dr_variance_scale widens the legs only: the closure's share stays
-    wide = chain.prior(t, s, travel[t], travel[s], dr_variance_scale=4.0)
-    assert horizontal_sigma(cp.covariance) < horizontal_sigma(wide.covariance) < 2.0 * horizontal_sigma(cp.covariance)
 
 
 def test_the_tightest_anchor_is_picked_and_none_beyond_the_leg_limit():
@@ -107,3 +104,70 @@ def test_the_tightest_anchor_is_picked_and_none_beyond_the_leg_limit():
         chain.add(1, 2, np.full((4, 4), np.nan), C, 0.0, 1.0)
     with pytest.raises(ValueError, match="max_leg_m"):
         ClosureChain(track, 0.0)
+
+
+def _noisy_track(err_scale: float, seed: int):
+    """The two passes of _track_with_drift with DR a random walk ``err_scale`` times the drift model's own
+    (horizontal_fraction 0.02), drawn per 60 m segment. → (track, true poses, travel)."""
+    rng = np.random.default_rng(seed)
+    _, true, _, travel = _track_with_drift(rng)
+    model = DriftModel(DriftConfig(horizontal_fraction=0.02))
+    C_seg = model.segment_covariance(60.0) * err_scale ** 2
+    dr = [true[0]]
+    for k in range(1, 40):
+        dr.append(dr[-1] @ (geo.inv(true[k - 1]) @ true[k]) @ _perturb(np.eye(4), C_seg, rng, 1)[0])
+    track = DriftTrack(model)
+    for k in range(40):
+        track.add(k, dr[k], travel[k])
+    return track, true, travel
+
+
+C_CLOSURE = np.diag([0.3, 0.3, 0.05, 1e-3, 1e-3, 1e-3]) ** 2
+
+
+def _anchored(err_scale: float, seed: int, n: int = 14, **kw):
+    """A chain whose anchors are n exact-within-their-covariance closures (k, 39 - k), k = 2 .. n + 1."""
+    rng = np.random.default_rng(seed + 100)
+    track, true, travel = _noisy_track(err_scale, seed)
+    chain = ClosureChain(track, max_leg_m=500.0, **kw)
+    for k in range(2, n + 2):
+        T = geo.inv(true[k]) @ true[39 - k] @ _perturb(np.eye(4), C_CLOSURE, rng, 1)[0]
+        chain.add(k, 39 - k, T, C_CLOSURE, travel[k], travel[39 - k])
+    return chain, track, true, travel
+
+
+def test_the_legs_scale_follows_dr_s_real_error_and_the_chained_prior_then_covers_the_truth():
+    scales = {}
+    for m in (1.0, 5.0):
+        chain, _track, true, travel = _anchored(m, seed=2, max_leg_sigma=100.0)
+        # every anchor after the first checked; refused only early, while the scale was still learning
+        assert chain.checks == 13 and chain.refused <= 2 and len(chain) == 14 - chain.refused
+        scales[m] = chain.leg_sigma_scale
+        # pairs off the anchors' diagonal (one submap apart on one pass): the truth inside the prior's 0.999 gate
+        d2 = []
+        for t in range(3, 15):
+            cp = chain.prior(t, 39 - t - 1, travel[t], travel[39 - t - 1])
+            delta = geo.se3_delta(cp.T_target_source, geo.inv(true[t]) @ true[39 - t - 1])[[0, 1, 5]]
+            d2.append(delta @ np.linalg.solve(cp.covariance[np.ix_([0, 1, 5], [0, 1, 5])], delta))
+        assert np.median(d2) < 16.27, (m, d2)
+    # a random walk 5x the model's: the legs' sigma factor 5x (the linear legs' own ~4x of a random walk cancels)
+    assert 3.5 < scales[5.0] / scales[1.0] < 7.0, scales
+    assert scales[1.0] > 2.0  # a 60 m random-walk leg errs more than the model's fraction of it
+
+
+def test_no_chained_prior_before_min_checks_and_a_contradicting_anchor_is_refused():
+    rng = np.random.default_rng(7)
+    track, true, travel = _noisy_track(1.0, seed=3)
+    chain = ClosureChain(track, max_leg_m=500.0, min_checks=3)
+    for k in range(2, 5):
+        chain.add(k, 39 - k, geo.inv(true[k]) @ true[39 - k], C_CLOSURE, travel[k], travel[39 - k])
+    assert chain.checks == 2 and chain.prior(6, 33, travel[6], travel[33]) is None
+    chain.add(5, 34, geo.inv(true[5]) @ true[34], C_CLOSURE, travel[5], travel[34])
+    assert chain.checks == 3 and chain.prior(6, 33, travel[6], travel[33]) is not None
+    # a closure one sand wave off (15 m across): its neighbours' chained prior rejects it as an anchor
+    T_wrong = geo.inv(true[6]) @ true[33] @ geo.make_T(np.eye(3), [0.0, 15.0, 0.0])
+    assert not chain.add(6, 33, T_wrong, C_CLOSURE, travel[6], travel[33])
+    assert chain.refused == 1 and len(chain) == 4
+    assert chain.add(7, 32, geo.inv(true[7]) @ true[32], C_CLOSURE, travel[7], travel[32]) and len(chain) == 5
+    with pytest.raises(ValueError, match="min_checks"):
+        ClosureChain(track, 100.0, min_checks=-1)

@@ -283,6 +283,11 @@ class VerificationConfig:
                                    "this travel of the target and of the source")
     chain_max_sigma_fraction: float = param(0.5, min=0.0, max=1.0, help="chain_prior: used only when its "
                                             "horizontal sigma is at most this times DR's for the pair")
+    chain_min_checks: int = param(3, min=0, help="chain_prior: used only once this many closures were checked "
+                                  "against the prior chained through an earlier one (verification/chain.py): their "
+                                  "residuals set the legs' sigma factor, so DR worse than its model widens the legs")
+    chain_max_leg_sigma: float = param(10.0, min=1.0, help="chain_prior: the legs' checked sigma factor is at most "
+                                       "this (at least 1: never tighter than the drift model)")
     max_yaw_sigma_deg: float = param(1.5, min=0.01, help="degenerate: the published yaw is less certain than this")
     resolution_min_z: float = param(0.0, min=0.0, help="> 0: unresolved: moved level along its weakest horizontal "
                                     "direction by each of resolution_shifts_m, both ways, the pose never fits worse "

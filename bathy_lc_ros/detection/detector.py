@@ -44,6 +44,8 @@ class DetectorStats:
     retarget_registrations: int = 0  # registered because a closure predicted they overlap its source better
     chain_registrations: int = 0  # verified again under a prior chained through a nearby closure (chain_prior)
     chain_closures: int = 0  # of the closures, verified only under that chained prior
+    chain_refused_anchors: int = 0  # closures not chained through: the prior chained through earlier ones refused them
+    chain_leg_sigma_scale: float = 1.0  # the chained prior's legs: the sigma factor its checks gave (1: the model)
     closures: int = 0  # loop closures returned
     prior_candidates_tested: int = 0  # prior-map candidates whose features were matched
     prior_closures: int = 0  # of the closures, onto a prior map
@@ -98,7 +100,8 @@ class LoopClosureDetector:
         self._min_travelled = float("inf")
         self.prior = PriorMapSearch(self.track, prior_map, self._verifier.gate)
         # closures verified under DR's prior: a tighter prior for the pairs near them (verification/chain.py)
-        self.chain = ClosureChain(self.track, v.chain_max_leg_m) if v.chain_prior else None
+        self.chain = ClosureChain(self.track, v.chain_max_leg_m, v.chain_min_checks,
+                                  v.chain_max_leg_sigma) if v.chain_prior else None
 
     def __len__(self) -> int:
         return len(self._submaps)
@@ -184,6 +187,8 @@ class LoopClosureDetector:
             self.stats.chain_closures += 1
         elif within and self.chain is not None:
             self.chain.add(t.id, s.id, v.closure.T_target_source, v.closure.covariance, t.travelled_m, s.travelled_m)
+            self.stats.chain_leg_sigma_scale, self.stats.chain_refused_anchors = (self.chain.leg_sigma_scale,
+                                                                                  self.chain.refused)
         out.append(v.closure)
         self.stats.closures += 1
         self.last_outcomes.append(CandidateOutcome(t.id, n_matches, "closure", v.closure.consistency_rms_before,
@@ -194,7 +199,7 @@ class LoopClosureDetector:
         """The pair verified again under the prior chained through a verified closure nearby (chain_prior), when
         there is one at most chain_max_sigma_fraction of DR's sigma ``C_dr``: its Verdict if that is a closure,
         else None."""
-        cp = self.chain.prior(t.id, s.id, t.travelled_m, s.travelled_m, self.stats.dr_sigma_scale ** 2)
+        cp = self.chain.prior(t.id, s.id, t.travelled_m, s.travelled_m)
         frac = self.config.verification.chain_max_sigma_fraction
         if cp is None or horizontal_sigma(cp.covariance) > frac * horizontal_sigma(C_dr):
             return None

@@ -146,6 +146,8 @@
         chain_prior: true
         chain_max_leg_m: 1500.0
         chain_max_sigma_fraction: 0.5
+        chain_min_checks: 3
+        chain_max_leg_sigma: 10.0
         max_yaw_sigma_deg: 1.5
         resolution_min_z: 0.0
         resolution_shifts_m:
