@@ -224,7 +224,8 @@ class VerificationConfig:
                                                "too_few_overlap_cells): over a small overlap the best of many peaks "
                                                "can be a chance fit. Measured (SIMULATION, paper seed 1): one at "
                                                "0.12 true overlap, 4.1 m off; the weak_nav and sand-wave ones "
-                                               "0.22-0.56")
+                                               "0.22-0.56. So must one verified again under a chained prior "
+                                               "(chain_prior: a second look)")
     correlation_max_yaw_deg: float = param(6.0, min=0.0, max=45.0, help="largest turn tried by the correlation "
                                            "search")
     correlation_yaw_step_deg: float = param(2.0, min=0.1, max=45.0, help="turn step of the correlation search")

@@ -189,6 +189,9 @@ class PairVerifier:
         self._fine_tried = (None, None)
         Pfit = Ps[::2]
         self._min_overlap = max(int(v.min_overlap_fraction * len(Pfit)), 12)
+        # a second look under another prior (chained) after DR's rejected the pair: the best of more tries, so it
+        # must overlap as much as a searched one (a small overlap's weak local fit, 5 m off on weak_nav seed 0)
+        self._second_look = prior_origin != "dr"
         inits, coarse_status = self._coarse(s, t, m, T_prior, prior_origin)
         inits += list(extra_inits)
         hyps: list[Hypothesis] = []
@@ -318,7 +321,7 @@ class PairVerifier:
         T = best.reg.T_target_source
         searched = best.origin.startswith(("correlation", "landscape"))  # the best of many peaks
         min_overlap = self._min_overlap
-        if searched:
+        if searched or self._second_look:
             min_overlap = max(min_overlap, v.correlation_min_fit_overlap * len(Pfit))
         if best.fit.overlap < min_overlap:
             return Verdict("too_few_overlap_cells", None, best, hyps, None)
