@@ -409,3 +409,16 @@ def test_a_periodic_pair_ambiguous_under_dr_closes_under_the_prior_chained_throu
     err_m, err_deg = geo.pose_error(closures[0].T_target_source, T_true)
     assert err_m < 0.5 and err_deg < 0.5
     assert len(det.chain) == 1  # a chained closure is never chained through in turn
+
+
+def test_a_second_look_under_a_chained_prior_must_overlap_as_much_as_a_searched_closure():
+    s, t, m, T_true = pair(ROUGH, (8.0, -5.0))
+    surf = build_surface(np.asarray(t.points, float))
+    C = np.diag([2.0 ** 2, 2.0 ** 2, 1.0, 1e-4, 1e-4, np.radians(0.5) ** 2])
+    for need, status in ((0.0, "closure"), (0.99, "too_few_overlap_cells")):  # 0.99: more than this pair overlaps
+        verifier = PairVerifier(DetectionConfig(verification=VerificationConfig(correlation_min_fit_overlap=need)))
+        v_dr = verifier.verify(s, t, m, m.num_matches, C * 50.0, surf)
+        assert v_dr.status == "closure"  # under DR's own prior a GICP pose needs min_overlap_fraction only
+        v = verifier.verify(s, t, m, m.num_matches, C, surf, T_prior=T_true, prior_origin="chain")
+        assert v.status == status, (need, v.status)
+    assert geo.pose_error(v_dr.closure.T_target_source, T_true)[0] < 0.3
