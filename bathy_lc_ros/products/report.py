@@ -64,6 +64,10 @@ def _jsonable(obj):
     return obj
 
 
+def _num(x, nd: int = 2) -> str:
+    return "-" if x is None else f"{x:.{nd}f}"
+
+
 def _rejected(det: dict) -> str:
     rej = det.get("rejected") or {}
     return f"{sum(rej.values())} ({', '.join(f'{k} {v}' for k, v in sorted(rej.items()))})" if rej else "0"
@@ -92,6 +96,9 @@ def print_summary(summary: dict) -> None:
             ("registered to retarget (better overlap)", summary["detector"].get("retarget_registrations", "-")),
             ("re-verified under a chained prior (closures)",
              f"{summary['detector'].get('chain_registrations', '-')} ({summary['detector'].get('chain_closures', '-')})"),
+            ("chained prior: legs' sigma factor, anchors refused",
+             f"{_num(summary['detector'].get('chain_leg_sigma_scale'))}, "
+             f"{summary['detector'].get('chain_refused_anchors', '-')}"),
             ("closures accepted", summary["closures_accepted"]),
             ("closures rejected (detector)", _rejected(summary["detector"])),
             ("closures rejected (back-end)", summary["closures_rejected_by_backend"]),
