@@ -360,6 +360,12 @@ def test_distortion_refinement_only_where_the_distortion_stands_out():
     assert d is not None and float(d @ np.linalg.solve(C, d)) <= 4.0 and abs(np.degrees(d[0])) < 0.5, (d, C)
     always = verify(s, t, m, 15.0, distortion_min_mahalanobis2=0.0, distortion_polish=False)
     assert not np.allclose(always.closure.T_target_source, always.best.reg.T_target_source)
+    # the same distorted pair counted as a weak closure (its sigma above weak_closure_sigma_m): the seabed that
+    # cannot pin the pose cannot pin a shear and a stretch either, so the rigid pose is published, no distortion
+    weak = verify(s_d, t_d, m, 15.0, weak_closure_sigma_m=0.01, weak_landscape_ratio=0.0, **gated)
+    assert weak.status == "closure", weak.status
+    np.testing.assert_array_equal(weak.closure.T_target_source, weak.best.reg.T_target_source)
+    assert weak.closure.distortion is None
 
 
 def test_distortion_stands_out_only_beyond_its_noise():

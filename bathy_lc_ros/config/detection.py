@@ -310,7 +310,10 @@ class VerificationConfig:
                                      "drift.horizontal_fraction (rad); calibrated by NEES")
     distortion_refine: bool = param(True, help="refine the accepted pose together with the along-track shear and "
                                     "stretch that DR course bias and DVL scale error give both submaps "
-                                    "(verification/refine.py); the published pose is the undistorted one")
+                                    "(verification/refine.py); the published pose is the undistorted one, except "
+                                    "for a weak closure (sigma above weak_closure_sigma_m): its seabed cannot pin a "
+                                    "shear either, and the rigid pose is published (SIMULATION, trench seed 0: a "
+                                    "3.3-sigma shear had moved a 0.39 m closure 5.85 m along the trench)")
     distortion_prior_factor: float = param(2.0, min=0.0, help="prior sigmas of that refinement: shear = factor x "
                                            "drift.horizontal_fraction (rad), stretch = half of it")
     distortion_max_sigmas: float = param(5.0, min=0.0, help="a refinement whose shear or stretch lies beyond this "

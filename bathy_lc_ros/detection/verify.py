@@ -300,6 +300,14 @@ class PairVerifier:
         after = fit_score(surf_u, Pfit_u, reg.T_target_source, v.fit_tau_m, v.fit_max_dist_m)
         return reg.T_target_source if after.overlap >= 12 and after.cost <= before.cost else T_ref
 
+    def _published_information(self, surf, Pfit, T_pub, dist, T_prior, C_dr):
+        """The published pose's ConstraintInformation (None: too few residuals); its model error the rigid fit's
+        where only the gate's distortion allowance let the pose through."""
+        model_error = self.model_error
+        if mahalanobis2(se3_delta(T_prior, T_pub), C_dr) > self.gate:
+            model_error = self._rigid_model_error
+        return self.information(surf, Pfit, T_pub, dist, model_error)
+
     def _fine_radius(self) -> float:
         """fine_correspondence_distance_m where the fine stage is on (0 < it < GICP's radius), else 0."""
         fine = self.cfg.verification.fine_correspondence_distance_m
@@ -355,10 +363,14 @@ class PairVerifier:
                 else:  # the distorted pose DR cannot explain: no measurement of its bias either
                     distortion = distortion_cov = None
             self._t("refine", t0)
-        model_error = self.model_error
-        if mahalanobis2(se3_delta(T_prior, T_pub), C_dr) > self.gate:
-            model_error = self._rigid_model_error  # a pose only the gate's distortion allowance let through
-        info = self.information(surf_pub, Pfit_pub, T_pub, dist, model_error)
+        info = self._published_information(surf_pub, Pfit_pub, T_pub, dist, T_prior, C_dr)
+        if info is not None and dist is not None and info.horizontal_sigmas_m[1] > v.weak_closure_sigma_m:
+            # a weak closure: a seabed that cannot pin the pose to weak_closure_sigma_m cannot pin a shear and a
+            # stretch either, and those two more unknowns slide it along the weak direction (trench seed 0: 0.39 m
+            # -> 5.85 m off, a 3.3-sigma shear): the rigid pose is published, and no distortion measured
+            T_pub, surf_pub, Pfit_pub, dist = T, surface, Pfit, None
+            distortion = distortion_cov = None
+            info = self._published_information(surface, Pfit, T, None, T_prior, C_dr)
         if info is None:
             return Verdict("too_few_overlap_cells", None, best, hyps, None)
         if self.degenerate(info):
