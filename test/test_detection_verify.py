@@ -361,11 +361,12 @@ def test_distortion_refinement_only_where_the_distortion_stands_out():
     always = verify(s, t, m, 15.0, distortion_min_mahalanobis2=0.0, distortion_polish=False)
     assert not np.allclose(always.closure.T_target_source, always.best.reg.T_target_source)
     # the same distorted pair counted as a weak closure (its sigma above weak_closure_sigma_m): the seabed that
-    # cannot pin the pose cannot pin a shear and a stretch either, so the rigid pose is published, no distortion
+    # cannot pin the pose cannot pin a shear and a stretch either, so the rigid pose is published; its measured
+    # distortion still goes to the back-end
     weak = verify(s_d, t_d, m, 15.0, weak_closure_sigma_m=0.01, weak_landscape_ratio=0.0, **gated)
     assert weak.status == "closure", weak.status
     np.testing.assert_array_equal(weak.closure.T_target_source, weak.best.reg.T_target_source)
-    assert weak.closure.distortion is None
+    assert weak.closure.distortion is not None and abs(np.degrees(weak.closure.distortion[0]) - 2.0) < 0.5
 
 
 def test_distortion_stands_out_only_beyond_its_noise():

@@ -367,9 +367,9 @@ class PairVerifier:
         if info is not None and dist is not None and info.horizontal_sigmas_m[1] > v.weak_closure_sigma_m:
             # a weak closure: a seabed that cannot pin the pose to weak_closure_sigma_m cannot pin a shear and a
             # stretch either, and those two more unknowns slide it along the weak direction (trench seed 0: 0.39 m
-            # -> 5.85 m off, a 3.3-sigma shear): the rigid pose is published, and no distortion measured
+            # -> 5.85 m off, a 3.3-sigma shear): the rigid pose is published; the back-end still gets the (shear,
+            # stretch) with their data covariance, as where they do not stand out
             T_pub, surf_pub, Pfit_pub, dist = T, surface, Pfit, None
-            distortion = distortion_cov = None
             info = self._published_information(surface, Pfit, T, None, T_prior, C_dr)
         if info is None:
             return Verdict("too_few_overlap_cells", None, best, hyps, None)
