@@ -35,10 +35,18 @@ def chain_pose(T_t_a: np.ndarray, C_t_a: np.ndarray, T_a_b: np.ndarray, C_a_b: n
     """T_t_s = T_t_a T_a_b T_b_s with independent right-perturbation covariances C_x_y (6, 6), each in the frame of
     its second pose → (T_t_s (4, 4), its (6, 6) covariance in s's frame). First order:
     ``A e^a B e^b C e^c = ABC e^(Ad(inv(BC)) a) e^(Ad(inv(C)) b) e^c``."""
+    T, C_legs, C_mid = chain_pose_shares(T_t_a, C_t_a, T_a_b, C_a_b, T_b_s, C_b_s)
+    return T, C_legs + C_mid
+
+
+def chain_pose_shares(T_t_a, C_t_a, T_a_b, C_a_b, T_b_s, C_b_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`chain_pose` with its covariance in two shares, (T_t_s, outer legs' (C_t_a, C_b_s), the middle
+    C_a_b's), both (6, 6) in s's frame: first order, they add up."""
     J_a = adjoint(inv(T_a_b @ T_b_s))
     J_b = adjoint(inv(T_b_s))
-    C = J_a @ C_t_a @ J_a.T + J_b @ C_a_b @ J_b.T + np.asarray(C_b_s, dtype=float)
-    return T_t_a @ T_a_b @ T_b_s, 0.5 * (C + C.T)
+    C_legs = J_a @ C_t_a @ J_a.T + np.asarray(C_b_s, dtype=float)
+    C_mid = J_b @ C_a_b @ J_b.T
+    return T_t_a @ T_a_b @ T_b_s, 0.5 * (C_legs + C_legs.T), 0.5 * (C_mid + C_mid.T)
 
 
 class ClosureChain:
@@ -107,7 +115,6 @@ class ClosureChain:
         legs' share of its covariance at the drift model, the anchor's share, anchor) or None."""
         tr, best = self.track, None
         ref, k2 = tr.model.cfg.reference_distance_m, self.leg_sigma_scale ** 2
-        Z = np.zeros((6, 6))
         for a, b, ta, tb, T_ab, C_ab in self._anchors:
             leg_t, leg_s = abs(ta - target_travel_m), abs(tb - source_travel_m)
             if leg_t > self.max_leg_m or leg_s > self.max_leg_m or (a, b) == (target_id, source_id):
@@ -118,8 +125,7 @@ class ClosureChain:
             # walk's square root: the drift model's fraction of the leg, tighter below reference_distance_m
             C_ta, C_bs = tr.relative_covariance(target_id, a) * (leg_t / ref), \
                 tr.relative_covariance(b, source_id) * (leg_s / ref)
-            T, C_legs = chain_pose(T_t_a, C_ta, T_ab, Z, T_b_s, C_bs)  # first order: the shares add up
-            C_anchor = chain_pose(T_t_a, Z, T_ab, C_ab, T_b_s, Z)[1]
+            T, C_legs, C_anchor = chain_pose_shares(T_t_a, C_ta, T_ab, C_ab, T_b_s, C_bs)
             sigma = horizontal_sigma(k2 * C_legs + C_anchor)
             if best is None or sigma < best[0]:
                 best = (sigma, (T, C_legs, C_anchor, (a, b)))
