@@ -9,7 +9,9 @@ the error, the data-only sigma along it (point-to-plane information at the publi
 scaling), the weakest effective slope (verification/information.py) and the distances at which level shifts along
 and across the weakest direction fit worse beyond chance (verification/resolution.py; inf: not within the largest
 shift: along inf, across finite is a valley, the case ``verification.resolution_min_z: 3`` rejects; the verifier
-tests the clouds undistorted by its refinement, this the recorded ones). SIMULATION.
+tests the clouds undistorted by its refinement, this the recorded ones), and the error to the *rigid truth*
+(evaluation/rigid_truth.py: the best rigid fit of the truly placed points; where it differs from the anchors'
+truth by metres, DR's distortion within the submaps, not the registration, put the closure off). SIMULATION.
 """
 from __future__ import annotations
 
@@ -22,8 +24,10 @@ import numpy as np
 
 from bathy_lc_ros.config.evaluation import load_evaluation_config
 from bathy_lc_ros.evaluation.families import simulate_one
+from bathy_lc_ros.evaluation.ground_truth import read_odometry
+from bathy_lc_ros.evaluation.rigid_truth import rigid_truth
 from bathy_lc_ros.evaluation.protocol_online import run_online_protocol
-from bathy_lc_ros.geometry import se3_delta
+from bathy_lc_ros.geometry import pose_error, se3_delta
 from bathy_lc_ros.verification.information import constraint_information
 from bathy_lc_ros.verification.resolution import shift_resolution, weakest_horizontal_direction
 from bathy_lc_ros.verification.surface import build_surface
@@ -46,9 +50,11 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="closure_errors_") as tmp:
         sim = simulate_one(a.preset, a.seed, Path(tmp))
         r = run_online_protocol(sim[0], cfg, None, False, method="ours")
+        dr = read_odometry(sim[0], cfg.pipeline.topics.dr_odom)
     by_id = {s.id: s for s in r.pipeline.submaps}
     print(f"{a.preset} seed {a.seed} (SIMULATION): {len(r.pipeline.closures)} kept closures; axis {a.axis_deg:.0f} deg")
-    print("source target  err_m  yaw_deg  dir_vs_axis_deg  sigma_pub_m  sigma_data_m  weakest_slope  along_m  across_m")
+    print("source target  err_m  yaw_deg  dir_vs_axis_deg  sigma_pub_m  sigma_data_m  weakest_slope  along_m  across_m"
+          "  rigid_err_m  rigid_vs_anchor_m")
     for lc in r.pipeline.closures:
         s, t = by_id[lc.source_id], by_id[lc.target_id]
         T_true = r.gt.relative(t.stamp_ns, s.stamp_ns)
@@ -65,10 +71,12 @@ def main(argv: list[str] | None = None) -> int:
                                 v.resolution_min_z or 3.0, v.fit_tau_m, v.fit_max_dist_m, v.cluster_m,
                                 np.asarray(t.T_odom_submap)[2, :3]).resolved_m
                for dirn in (w, np.array([-w[1], w[0]]))]
+        T_rigid = rigid_truth(s, t, dr, r.gt.traj).T_target_source
+        rigid = (pose_error(lc.T_target_source, T_rigid)[0], pose_error(T_rigid, T_true)[0])
         print(f"{lc.source_id:6d} {lc.target_id:6d}  {e:5.2f}  {math.degrees(abs(d[5])):7.2f}  {rel:15.1f}  "
               f"{sigma_along(np.asarray(lc.covariance)[:2, :2], u):11.2f}  "
               f"{sigma_along(info.covariance[:2, :2], u):12.2f}  {info.effective_slopes[0]:13.4f}  {res[0]:7.1f}  "
-              f"{res[1]:8.1f}"
+              f"{res[1]:8.1f}  {rigid[0]:11.2f}  {rigid[1]:17.2f}"
               + ("" if e <= 2.0 and math.degrees(abs(d[5])) <= 2.0 else "  (outside 2 m / 2 deg)"))
     return 0
 
