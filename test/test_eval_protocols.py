@@ -196,6 +196,11 @@ def test_online_protocol_oracle(mission_bag, mission):
     assert 0 < s["detector"]["recall"] <= 1 and s["sources_with_true_overlap"] >= s["detector"]["sources_found"]
     assert s["ate"]["corrected"]["rms_m"] < s["ate"]["dr"]["rms_m"]
     assert s["errors_all"]["gicp"]["m"]["mean"] < s["errors_all"]["dr"]["m"]["mean"]
+    # every closure judged against its rigid truth too; the two truths and the closure obey the triangle inequality
+    rt = [(e.err_fine[0], e.err_rigid[0], e.rigid_off_anchors) for e in r.closures]
+    assert all(np.isfinite(b) and np.isfinite(c) for _, b, c in rt)
+    assert all(abs(a - b) <= c + 1e-6 for a, b, c in rt), rt
+    assert s["rigid_truth"]["judged"] == s["accepted_by_backend"]["closures"]
     rec = [x for x in s["pr_curve"]["recall"]]
     assert all(a >= b for a, b in zip(rec, rec[1:]))  # recall falls as the threshold rises
     # the recall denominator uses the detector's own temporal exclusion: candidates ⊆ eligible pairs

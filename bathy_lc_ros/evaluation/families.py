@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-COLUMNS = ("method", "seed", "submaps", "sources with overlap", "registrable", "published (correct)", "kept (correct)",
+COLUMNS = ("method", "seed", "submaps", "sources with overlap", "registrable", "published (correct)",
+           "kept (correct) [of the rigid truth]",
            "gross kept", "recall kept (of registrable)", "NEES mean / median", "ATE DR → corrected (m)", "worse than DR", "top rejections")
 
 
@@ -66,6 +67,7 @@ def run_one(preset: str, seed: int, cfg, work: Path, progress: bool = False, met
         "recall_registrable": len(covered & set(reg.sources)) / len(reg.sources) if reg.sources else float("nan"),
         "published": s["detector"]["closures"], "published_correct": s["detector"]["correct"],
         "kept": len(kept), "kept_correct": sum(e.correct for e in kept),
+        "kept_correct_rigid": s["rigid_truth"]["correct"],
         "gross_published": s["gross_errors"], "gross_kept": s["gross_errors_kept"],
         "recall_kept": s["accepted_by_backend"]["recall"], "precision_kept": s["accepted_by_backend"]["precision"],
         "nees_correct": s["nees_correct"], "nees_all": s["nees_all"],
@@ -74,7 +76,8 @@ def run_one(preset: str, seed: int, cfg, work: Path, progress: bool = False, met
         "rejected": {k: int(v) for k, v in rej.items()},
         "backend": r.pipeline.backend_stats,
         "errors_kept": [{"source": e.source_id, "target": e.target_id, "m": e.err_fine[0], "deg": e.err_fine[1],
-                         "dr_m": e.err_dr[0], "correct": e.correct, "nees": e.nees} for e in kept],
+                         "dr_m": e.err_dr[0], "correct": e.correct, "nees": e.nees, "rigid_m": e.err_rigid[0],
+                         "rigid_off_anchors_m": e.rigid_off_anchors} for e in kept],
         "dr_error_at_revisit_m": (meta.get("revisit") or {}).get("dr_offset_median_m"),
         "mission": meta.get("drawn"),
         "simulate_s": sim_s, "pipeline_s": s["wall_time_s"], "mission_s": s["mission_duration_s"],
@@ -93,7 +96,8 @@ def family_table(runs: list[dict]) -> str:
         nk = [x for x in r["nees_kept"] if np.isfinite(x)]
         lines.append("| " + " | ".join([
             r.get("method", "ours"), str(r["seed"]), str(r["submaps"]), str(r["sources_with_overlap"]), str(r.get("registrable", "–")),
-            f"{r['published']} ({r['published_correct']})", f"{r['kept']} ({r['kept_correct']})",
+            f"{r['published']} ({r['published_correct']})",
+            f"{r['kept']} ({r['kept_correct']})" + (f" [{r['kept_correct_rigid']}]" if "kept_correct_rigid" in r else ""),
             str(r["gross_kept"]), f"{_fmt(r['recall_kept'])} ({_fmt(r.get('recall_registrable'))})",
             f"{_fmt(float(np.mean(nk)) if nk else None, 1)} / {_fmt(float(np.median(nk)) if nk else None, 1)}",
             f"{_fmt(r['ate_dr_m'])} → {_fmt(r['ate_corrected_m'])}", "**yes**" if r["worse_than_dr"] else "no",
@@ -116,7 +120,9 @@ def write_report(report: Path, runs: list[dict], cfg, meta: dict) -> None:
            "survey data.", "", f"Command: `{meta['command']}`  ", f"Hardware: {meta['hardware']}; "
            f"date {meta['date']}; commit `{meta['commit']}`; wall time {meta['wall_s']:.0f} s.", "",
            "Columns: *published* = closures the detector put on `/loop_closures`; *kept* = in the back-end's graph at "
-           "the end; *(correct)* = within 2 m / 2 deg of the truth; *gross* = more than 5 m or 5 deg off; "
+           "the end; *(correct)* = within 2 m / 2 deg of the truth; *[of the rigid truth]* = within 2 m / 2 deg of the "
+           "best rigid pose of the truly placed points (evaluation/rigid_truth.py: a closure correct by it only is off "
+           "by DR's distortion within the submaps, not by its registration); *gross* = more than 5 m or 5 deg off; "
            "*recall kept* = share of the source submaps that truly overlap an earlier pass and got a correct kept "
            "closure (in brackets: of the *registrable* ones, those the seabed constrains at the true pose well enough to pass "
            "the verifier's degeneracy and landscape-ambiguity tests, evaluation/registrability.py: about the "

@@ -10,6 +10,9 @@ al. 2025 structural similarity, highest score first).
   the back-end accepted); recall over source submaps that truly overlap (GT overlap fraction >=
   ``overlap.positive_min_fraction``) an earlier submap the detector may test, i.e. not excluded by its temporal
   exclusion (last ``exclude_last_k`` submaps, less than ``exclude_travel_m`` of DR travel ago).
+- Each closure also against its *rigid truth* (evaluation/rigid_truth.py, from the bag's DR and GT): the best
+  rigid pose of the truly placed points. A closure within tolerance of it but not of the anchors' truth is off by
+  DR's distortion within the submaps, not by its registration (``rigid_truth`` in the summary).
 - Relative pose errors after the coarse SVD (``LoopClosure.T_target_source_coarse``) and after GICP.
 - ATE (anchored at the first pose) of DR and of the corrected trajectory against GT (poses within the ground
   truth's span), and the trajectory RPE over ``online.rpe_distance_m`` of travel (submap poses).
@@ -33,9 +36,10 @@ from ..detection.detector import CandidateOutcome
 from ..geometry import inv
 from ..pipeline import OfflinePipeline, PipelineResult
 from ..types import LoopClosure, Submap, SubmapFeatures
-from .ground_truth import GroundTruth, overlap_fraction, place, read_ground_truth
+from .ground_truth import GroundTruth, overlap_fraction, place, read_ground_truth, read_odometry
 from .metrics import ate, precision_recall_curve, relative_pose_error, rpe, summarize
 from .protocol_paper.runner import consistency_of
+from .rigid_truth import rigid_truth
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +90,8 @@ class ClosureEval:
     rms_after: float
     rms_gt: float = float("nan")  # consistency at the true relative pose (the metric's floor)
     nees: float = float("nan")  # normalised estimation error squared of the published pose and covariance
+    err_rigid: tuple[float, float] = (float("nan"), float("nan"))  # (m, deg) to the rigid truth (rigid_truth.py)
+    rigid_off_anchors: float = float("nan")  # m between the rigid truth and the anchors' truth (DR's distortion)
 
 
 @dataclass
@@ -132,8 +138,9 @@ def true_overlaps(submaps: list[Submap], gt: GroundTruth, cfg: EvaluationConfig)
 
 def evaluate_online(res: PipelineResult, gt: GroundTruth, cfg: EvaluationConfig,
                     outcomes: dict[int, list[CandidateOutcome]], detected: list[LoopClosure] | None = None,
-                    method: str = "ours", extra: dict | None = None) -> OnlineResult:
-    """Judge a pipeline run with ground truth (see the module docstring)."""
+                    method: str = "ours", extra: dict | None = None, dr=None) -> OnlineResult:
+    """Judge a pipeline run with ground truth (see the module docstring). ``dr``: the DR trajectory the submaps
+    were built from; with it each closure is also judged against its rigid truth (evaluation/rigid_truth.py)."""
     oc = cfg.online
     by_id = {s.id: s for s in res.submaps}
     overlap = true_overlaps(res.submaps, gt, cfg)
@@ -154,12 +161,19 @@ def evaluate_online(res: PipelineResult, gt: GroundTruth, cfg: EvaluationConfig,
         ov = overlap.get((s.id, t.id))
         if ov is None:
             ov = overlap_fraction(place(s, gt.pose(s.stamp_ns)), place(t, gt.pose(t.stamp_ns)), cfg.overlap.distance_m)
+        e_r, off = (float("nan"), float("nan")), float("nan")
+        if dr is not None:
+            try:
+                T_rigid = rigid_truth(s, t, dr, gt.traj, cfg.overlap.distance_m).T_target_source
+                e_r, off = relative_pose_error(lc.T_target_source, T_rigid), relative_pose_error(T_rigid, T_true)[0]
+            except ValueError:  # no true overlap to fit: stays nan
+                pass
         evals.append(ClosureEval(s.id, t.id, int(lc.num_matches), (s.id, t.id) in accepted,
                                  e_f[0] <= oc.tolerance_m and e_f[1] <= oc.tolerance_deg, float(ov),
                                  relative_pose_error(T_prior, T_true), e_c, e_f, float(lc.consistency_rms_before),
                                  float(lc.consistency_rms_after),
                                  consistency_of(s, t, T_true, cfg.pipeline.detection.consistency),
-                                 nees(lc.T_target_source, lc.covariance, T_true)))
+                                 nees(lc.T_target_source, lc.covariance, T_true), e_r, off))
     out = OnlineResult(res, gt, evals, outcomes, overlap, pos_sources, method=method)
     out.summary = summarize_online(out, cfg)
     out.summary.update(extra or {})
@@ -182,6 +196,16 @@ def _closure_stats(evals: list[ClosureEval], n_pos_sources: int, pos_sources: se
             "precision": len(correct) / len(evals) if evals else float("nan"),
             "recall": len(found) / n_pos_sources if n_pos_sources else float("nan"),
             "sources_found": len(found)}
+
+
+def _rigid_stats(kept: list[ClosureEval], cfg: EvaluationConfig) -> dict:
+    """Kept closures judged against their rigid truth: within the tolerance of it, and of those outside the
+    tolerance of the anchors' truth, how many are within it of the rigid truth (off by DR's distortion only)."""
+    oc = cfg.online
+    judged = [e for e in kept if np.isfinite(e.err_rigid[0])]
+    near = [e for e in judged if e.err_rigid[0] <= oc.tolerance_m and e.err_rigid[1] <= oc.tolerance_deg]
+    return {"judged": len(judged), "correct": len(near), "anchors_off_only": sum(not e.correct for e in near),
+            "off_anchors_m": summarize([e.rigid_off_anchors for e in judged])}
 
 
 def pr_curve_from_outcomes(outcomes: dict[int, list[CandidateOutcome]], overlap: dict[tuple[int, int], float],
@@ -254,6 +278,7 @@ def summarize_online(r: OnlineResult, cfg: EvaluationConfig) -> dict:
         "consistency_rms_at_gt_m": summarize([e.rms_gt for e in r.closures]),
         "nees_correct": summarize([e.nees for e in ok]),
         "nees_all": summarize([e.nees for e in r.closures]),
+        "rigid_truth": _rigid_stats([e for e in r.closures if e.accepted_by_backend], cfg),
         "gross_errors": sum(1 for e in r.closures if e.err_fine[0] > 5.0 or e.err_fine[1] > 5.0),
         "gross_errors_kept": sum(1 for e in r.closures if e.accepted_by_backend and (e.err_fine[0] > 5.0
                                                                                     or e.err_fine[1] > 5.0)),
@@ -314,4 +339,5 @@ def run_online_protocol(bag, cfg: EvaluationConfig, embed: Callable[[Submap], Su
     if scorer is not None:
         extra = {"pss_pairs_scored": scorer.pairs, "pss_time_s": scorer.time_s,
                  "pss_time_per_pair_s": scorer.time_s / scorer.pairs if scorer.pairs else float("nan")}
-    return evaluate_online(res, gt, cfg, pipe.outcomes, pipe.detected, method, extra)
+    dr = read_odometry(bag, cfg.pipeline.topics.dr_odom)
+    return evaluate_online(res, gt, cfg, pipe.outcomes, pipe.detected, method, extra, dr)
