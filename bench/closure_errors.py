@@ -24,7 +24,6 @@ import numpy as np
 
 from bathy_lc_ros.config.evaluation import load_evaluation_config
 from bathy_lc_ros.evaluation.families import simulate_one
-from bathy_lc_ros.evaluation.ground_truth import read_odometry
 from bathy_lc_ros.evaluation.rigid_truth import rigid_truth
 from bathy_lc_ros.evaluation.protocol_online import run_online_protocol
 from bathy_lc_ros.geometry import pose_error, se3_delta
@@ -50,7 +49,6 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="closure_errors_") as tmp:
         sim = simulate_one(a.preset, a.seed, Path(tmp))
         r = run_online_protocol(sim[0], cfg, None, False, method="ours")
-        dr = read_odometry(sim[0], cfg.pipeline.topics.dr_odom)
     by_id = {s.id: s for s in r.pipeline.submaps}
     print(f"{a.preset} seed {a.seed} (SIMULATION): {len(r.pipeline.closures)} kept closures; axis {a.axis_deg:.0f} deg")
     print("source target  err_m  yaw_deg  dir_vs_axis_deg  sigma_pub_m  sigma_data_m  weakest_slope  along_m  across_m"
@@ -71,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
                                 v.resolution_min_z or 3.0, v.fit_tau_m, v.fit_max_dist_m, v.cluster_m,
                                 np.asarray(t.T_odom_submap)[2, :3]).resolved_m
                for dirn in (w, np.array([-w[1], w[0]]))]
-        T_rigid = rigid_truth(s, t, dr, r.gt.traj).T_target_source
+        T_rigid = rigid_truth(s, t, r.pipeline.dr, r.gt.traj).T_target_source
         rigid = (pose_error(lc.T_target_source, T_rigid)[0], pose_error(T_rigid, T_true)[0])
         print(f"{lc.source_id:6d} {lc.target_id:6d}  {e:5.2f}  {math.degrees(abs(d[5])):7.2f}  {rel:15.1f}  "
               f"{sigma_along(np.asarray(lc.covariance)[:2, :2], u):11.2f}  "

@@ -10,7 +10,7 @@ al. 2025 structural similarity, highest score first).
   the back-end accepted); recall over source submaps that truly overlap (GT overlap fraction >=
   ``overlap.positive_min_fraction``) an earlier submap the detector may test, i.e. not excluded by its temporal
   exclusion (last ``exclude_last_k`` submaps, less than ``exclude_travel_m`` of DR travel ago).
-- Each closure also against its *rigid truth* (evaluation/rigid_truth.py, from the bag's DR and GT): the best
+- Each closure also against its *rigid truth* (evaluation/rigid_truth.py, from the run's DR and the GT): the best
   rigid pose of the truly placed points. A closure within tolerance of it but not of the anchors' truth is off by
   DR's distortion within the submaps, not by its registration (``rigid_truth`` in the summary).
 - Relative pose errors after the coarse SVD (``LoopClosure.T_target_source_coarse``) and after GICP.
@@ -36,7 +36,7 @@ from ..detection.detector import CandidateOutcome
 from ..geometry import inv
 from ..pipeline import OfflinePipeline, PipelineResult
 from ..types import LoopClosure, Submap, SubmapFeatures
-from .ground_truth import GroundTruth, overlap_fraction, place, read_ground_truth, read_odometry
+from .ground_truth import GroundTruth, overlap_fraction, place, read_ground_truth
 from .metrics import ate, precision_recall_curve, relative_pose_error, rpe, summarize
 from .protocol_paper.runner import consistency_of
 from .rigid_truth import rigid_truth
@@ -138,9 +138,9 @@ def true_overlaps(submaps: list[Submap], gt: GroundTruth, cfg: EvaluationConfig)
 
 def evaluate_online(res: PipelineResult, gt: GroundTruth, cfg: EvaluationConfig,
                     outcomes: dict[int, list[CandidateOutcome]], detected: list[LoopClosure] | None = None,
-                    method: str = "ours", extra: dict | None = None, dr=None) -> OnlineResult:
-    """Judge a pipeline run with ground truth (see the module docstring). ``dr``: the DR trajectory the submaps
-    were built from; with it each closure is also judged against its rigid truth (evaluation/rigid_truth.py)."""
+                    method: str = "ours", extra: dict | None = None) -> OnlineResult:
+    """Judge a pipeline run with ground truth (see the module docstring); with the run's DR (``res.dr``) each
+    closure also against its rigid truth (evaluation/rigid_truth.py)."""
     oc = cfg.online
     by_id = {s.id: s for s in res.submaps}
     overlap = true_overlaps(res.submaps, gt, cfg)
@@ -162,9 +162,9 @@ def evaluate_online(res: PipelineResult, gt: GroundTruth, cfg: EvaluationConfig,
         if ov is None:
             ov = overlap_fraction(place(s, gt.pose(s.stamp_ns)), place(t, gt.pose(t.stamp_ns)), cfg.overlap.distance_m)
         e_r, off = (float("nan"), float("nan")), float("nan")
-        if dr is not None:
+        if res.dr is not None:
             try:
-                T_rigid = rigid_truth(s, t, dr, gt.traj, cfg.overlap.distance_m).T_target_source
+                T_rigid = rigid_truth(s, t, res.dr, gt.traj, cfg.overlap.distance_m).T_target_source
                 e_r, off = relative_pose_error(lc.T_target_source, T_rigid), relative_pose_error(T_rigid, T_true)[0]
             except ValueError:  # no true overlap to fit: stays nan
                 pass
@@ -339,5 +339,4 @@ def run_online_protocol(bag, cfg: EvaluationConfig, embed: Callable[[Submap], Su
     if scorer is not None:
         extra = {"pss_pairs_scored": scorer.pairs, "pss_time_s": scorer.time_s,
                  "pss_time_per_pair_s": scorer.time_s / scorer.pairs if scorer.pairs else float("nan")}
-    dr = read_odometry(bag, cfg.pipeline.topics.dr_odom)
-    return evaluate_online(res, gt, cfg, pipe.outcomes, pipe.detected, method, extra, dr)
+    return evaluate_online(res, gt, cfg, pipe.outcomes, pipe.detected, method, extra)

@@ -22,19 +22,12 @@ from scipy.spatial import cKDTree
 from .. import geometry as geo
 from ..detection.registration import svd_align
 from ..types import Submap, Trajectory
+from .ground_truth import interpolate_poses
 
 
 class RigidTruth(NamedTuple):
     T_target_source: np.ndarray  # (4, 4) best rigid fit of the truly placed source points in the target's cloud
     num_points: int  # source points used (those truly within ``max_distance_m`` of a target point)
-
-
-def _poses_at(traj: Trajectory, stamps_ns: np.ndarray) -> np.ndarray:
-    """(K, 4, 4) poses of ``traj`` at its samples nearest ``stamps_ns`` (no interpolation)."""
-    k = np.searchsorted(traj.stamps_ns, stamps_ns)
-    k = np.clip(k, 1, len(traj) - 1)
-    k -= (stamps_ns - traj.stamps_ns[k - 1]) < (traj.stamps_ns[k] - stamps_ns)
-    return traj.poses[k]
 
 
 class _Window(NamedTuple):
@@ -49,7 +42,7 @@ def _window(s: Submap, dr: Trajectory, gt: Trajectory) -> _Window:
         raise ValueError(f"submap {s.id}: fewer than 2 DR poses within its pings' window "
                          f"[{s.first_ping_stamp_ns}, {s.last_ping_stamp_ns}] ns")
     T_odom_base = dr.poses[m]
-    T_world_base = _poses_at(gt, dr.stamps_ns[m])
+    T_world_base = interpolate_poses(gt, dr.stamps_ns[m])
     C = T_world_base @ np.linalg.inv(T_odom_base) @ np.asarray(s.T_odom_submap, dtype=float)
     xy_submap = (geo.inv(np.asarray(s.T_odom_submap, dtype=float)) @ T_odom_base)[:, :2, 3]
     return _Window(xy_submap, T_world_base[:, :2, 3], C)
@@ -59,9 +52,9 @@ def _apply(C: np.ndarray, P: np.ndarray) -> np.ndarray:
     return np.einsum("nij,nj->ni", C[:, :3, :3], P) + C[:, :3, 3]
 
 
-def true_points(s: Submap, dr: Trajectory, gt: Trajectory) -> np.ndarray:
+def true_points(s: Submap, dr: Trajectory, gt: Trajectory, window: _Window | None = None) -> np.ndarray:
     """(N, 3) world positions of ``s.points`` with each point's ping at its GT pose instead of DR's."""
-    w = _window(s, dr, gt)
+    w = window or _window(s, dr, gt)
     P = np.asarray(s.points, dtype=float)
     k = cKDTree(w.xy_submap).query(P[:, :2])[1]
     return _apply(w.C_world_submap[k], P)
@@ -70,15 +63,16 @@ def true_points(s: Submap, dr: Trajectory, gt: Trajectory) -> np.ndarray:
 def rigid_truth(source: Submap, target: Submap, dr: Trajectory, gt: Trajectory,
                 max_distance_m: float = 2.0) -> RigidTruth:
     """The rigid truth of a pair (module docstring). ``dr``: the DR odometry the submaps were built from
-    (``T_odom_base``); ``gt``: the true trajectory (``T_world_base``). ValueError when fewer than 3 source points
+    (``T_odom_base``); ``gt``: the true trajectory (``T_world_base``, interpolated at DR's stamps; beyond its
+    span a ValueError). ValueError when fewer than 3 source points
     truly lie within ``max_distance_m`` of the target's."""
+    wt = _window(target, dr, gt)
     Ws = true_points(source, dr, gt)
-    d, _ = cKDTree(true_points(target, dr, gt)).query(Ws)
+    d, _ = cKDTree(true_points(target, dr, gt, wt)).query(Ws)
     inside = d <= max_distance_m
     if inside.sum() < 3:
         raise ValueError(f"submaps {source.id} and {target.id}: {int(inside.sum())} source points truly within "
                          f"{max_distance_m} m of the target's: no overlap to fit")
-    wt = _window(target, dr, gt)
     k = cKDTree(wt.xy_world).query(Ws[inside, :2])[1]
     Xt = _apply(np.linalg.inv(wt.C_world_submap[k]), Ws[inside])  # where the target's DR put those places
     T = svd_align(np.asarray(source.points, dtype=float)[inside], Xt)
