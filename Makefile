@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 OUT ?= out/demo
 SEED ?= 1
-PYTEST_ARGS ?=
+PYTEST_ARGS ?= -n 2 --dist loadfile  # two workers (pytest-xdist), each file in one
 
 .PHONY: setup demo test bench clean
 

@@ -8,7 +8,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+# in-process ROS: a domain of its own per run, and per pytest-xdist worker (gw0, gw1, ...) within a run
+_worker = os.environ.get("PYTEST_XDIST_WORKER")
+_domain = (100 + os.getppid() % 25 * 4 + min(int(_worker[2:]), 3)) if _worker else (100 + os.getpid() % 100)
+os.environ.setdefault("ROS_DOMAIN_ID", str(_domain))
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
