@@ -147,6 +147,31 @@ def test_paper_protocol_ours_oracle_and_dr(data, test_set):
     assert m["dr"]["all_positives"]["rms_coarse_m"]["mean"] == pytest.approx(m["dr"]["all_positives"]["rms_dr_m"]["mean"])
     assert m["ours"]["ours_true_positives"]["pairs"] == n
     assert all(o.time_detect_s >= 0 and o.time_features_s > 0 for o in r.outcomes["ours"])
+    # after the detector's verification: every detected pair verified (only those), every closure within 2 m / 2 deg
+    v = m["ours"]["after_verification"]
+    assert all(bool(o.verify_status) == bool(o.detected) for o in r.outcomes["ours"])
+    assert v["false_positives"] == 0 and v["wrong_pose"] == 0
+    assert v["verified"] == v["correct"] >= n - 1 and v["recall"] == pytest.approx(v["correct"] / n)
+    for o in r.outcomes["ours"]:
+        if o.verified:
+            assert o.err_verified[0] < 2.0 and o.err_verified[0] <= o.err_dr[0]
+    assert m["dr"]["after_verification"] is None  # dr does not verify
+
+
+def test_after_verification_counts_wrong_poses_and_verified_negatives_as_false():
+    from bathy_lc_ros.evaluation.protocol_paper.outcomes import PairOutcome
+    from bathy_lc_ros.evaluation.protocol_paper.summary import verified_summary
+
+    def o(i, positive, status, err=(float("nan"), float("nan"))):
+        return PairOutcome("ours", i, positive, 10.0, True, verify_status=status, err_verified=err)
+    os_ = [o(0, True, "closure", (0.5, 0.3)), o(1, True, "closure", (3.0, 0.3)), o(2, True, "closure", (0.5, 2.5)),
+           o(3, False, "closure", (150.0, 40.0)), o(4, True, "ambiguous"), o(5, False, "dr_implausible"),
+           PairOutcome("ours", 6, True, 2.0, False)]  # not detected: not verified
+    v = verified_summary(os_, (2.0, 2.0))
+    assert (v["verified"], v["correct"], v["wrong_pose"], v["false_positives"]) == (4, 1, 2, 1)
+    assert v["precision"] == pytest.approx(1 / 4) and v["recall"] == pytest.approx(1 / 5)
+    assert v["statuses"] == {"closure": 4, "ambiguous": 1, "dr_implausible": 1}
+    assert v["err_m"]["max"] == pytest.approx(3.0)  # positives only
 
 
 def test_paper_protocol_baselines(data, test_set, mission):

@@ -129,6 +129,11 @@ def paper_table(ps: dict, meta: dict) -> str:
         c = ours["confusion"]
         rows += [("Ours: TP / FN / FP / TN", f"{PAPER['tp']} / {PAPER['fn']} / {PAPER['fp']} / {PAPER['tn']}", _cm(ours)),
                  ("Ours: precision / recall", f"{_f(1.0)} / {_f(27 / 123)}", f"{_f(c['precision'])} / {_f(c['recall'])}")]
+        v = ours.get("after_verification")
+        if v:
+            rows.append(("Ours after the detector's verification: correct / verified, precision / recall",
+                         "– (not reported)", f"{v['correct']} / {v['verified']}, {_f(v['precision'])} / "
+                                            f"{_f(v['recall'])}"))
     rows.append((f"Consistency RMS, DR (m) [{basis_txt}]", _f(PAPER["rms_dr_m"], 4), _f(rms(dr or ours or bow, "rms_dr_m"))))
     rows.append(("Consistency RMS at the TRUE relative pose (m): the metric's floor", "– (no ground truth)",
                  _f(rms(dr or ours or bow, "rms_gt_m"))))
@@ -196,6 +201,23 @@ def methods_table(ps: dict) -> str:
             f"| {_f(_mean(tp, 'err_gicp_m'))} / {_f(_mean(tp, 'err_gicp_deg'))} | {tp.get('registration_failed', 0) if tp else '–'} "
             f"| {_f(_mean(t, 'detect_per_pair_s'), 3)} "
             f"| {_f((_mean(t, 'coarse_per_pair_s') or 0) + (_mean(t, 'gicp_per_pair_s') or 0), 3)} |")
+    return "\n".join(out)
+
+
+def verified_table(ps: dict) -> str:
+    """After the online detector's verification of every detected pair (methods that verify): what it would
+    publish. Empty when no method verifies."""
+    rows = [(n, d["after_verification"]) for n, d in ps["methods"].items() if d.get("after_verification")]
+    if not rows:
+        return ""
+    out = ["| method | verified | correct | wrong pose | negatives verified | precision | recall | err m / ° (median) "
+           "| top rejections | verify s/pair |", "|" + "---|" * 10]
+    for n, v in rows:
+        rej = sorted(((k, c) for k, c in v["statuses"].items() if k != "closure"), key=lambda kc: -kc[1])[:4]
+        med = lambda key: (v.get(key) or {}).get("median")  # noqa: E731
+        out.append(f"| {n} | {v['verified']} | {v['correct']} | {v['wrong_pose']} | {v['false_positives']} "
+                   f"| {_f(v['precision'])} | {_f(v['recall'])} | {_f(med('err_m'))} / {_f(med('err_deg'))} "
+                   f"| {', '.join(f'{k} {c}' for k, c in rej) or '–'} | {_f(_mean(v, 'verify_per_pair_s'), 3)} |")
     return "\n".join(out)
 
 
@@ -290,7 +312,17 @@ def results_markdown(meta: dict, paper: dict | None = None, online: dict | None 
                   "1.00 over its score (PR curve: `figures/pr_paper_protocol.png`). dr = DR centre distance alone "
                   "(the test set's negatives lie far away in DR too); dr_gicp = GICP from DR + the detector's "
                   "verification, no front-end; pss = Jung et al. (RA-L 2025) structural similarity.", "",
-                  detection_table(paper), "",
+                  detection_table(paper), ""]
+        vt = verified_table(paper)
+        if vt:
+            v0 = next(d["after_verification"] for d in paper["methods"].values() if d.get("after_verification"))
+            lines += ["### After verification (what the online detector would publish)", "",
+                      "Every detected pair, positive or negative, verified as `process` would (detection/verify.py "
+                      "under the drift model's DR covariance; no chained prior, no fallback): a verified positive "
+                      f"within {_f(v0['tolerance_m'], 1)} m / {_f(v0['tolerance_deg'], 1)}° of the truth is correct, "
+                      "a verified negative or a positive beyond it is wrong; recall over all positive pairs.", "",
+                      vt, ""]
+        lines += [
                   f"### All methods ({_data_short(meta)}), over each method's own true positives", "",
                   methods_table(paper), "",
                   "### All methods over all positive pairs (registration run on every positive)", "",

@@ -39,6 +39,42 @@ class Method:
     def coarse(self, s: Cloud, t: Cloud, fs, ft, pair: Pair, det: Detection) -> tuple[np.ndarray | None, str]:
         raise NotImplementedError
 
+    verifies = False  # verify() gives the online detector's verdict on a detected pair
+
+    def verify(self, s: Cloud, t: Cloud, fs, ft, pair: Pair, det: Detection):
+        """The detection/verify.py Verdict of a detected pair (only where ``verifies``)."""
+        raise NotImplementedError
+
+
+class PairVerification:
+    """The online detector's verification of one pair (detection/verify.py PairVerifier) under the drift model's
+    covariance over the DR travel between the two centres; the target's fit surface built once per cloud."""
+
+    def __init__(self, cfg: EvaluationConfig, try_dr_prior: bool | None = None):
+        from ...detection.verify import PairVerifier
+        from ...verification.drift import DriftModel
+
+        det = cfg.pipeline.detection
+        if try_dr_prior is not None:
+            det = replace(det, verification=replace(det.verification, try_dr_prior=try_dr_prior))
+        self.verifier = PairVerifier(det, drift=cfg.pipeline.drift)
+        self.drift = DriftModel(cfg.pipeline.drift)
+        self._surfaces: dict[int, Any] = {}
+
+    def surface(self, cloud: Cloud):
+        from ...verification.surface import build_surface
+
+        if cloud.id not in self._surfaces:
+            self._surfaces[cloud.id] = build_surface(np.asarray(cloud.submap.points, dtype=float))
+        return self._surfaces[cloud.id]
+
+    def __call__(self, s: Cloud, t: Cloud, matches, n_matches: int, fs=None, ft=None):
+        """``matches`` of the learned features ``fs`` / ``ft`` (None: GICP from DR alone)."""
+        C_dr = self.drift.segment_covariance(abs(s.submap.travelled_m - t.submap.travelled_m))
+        S, T = (s.submap, t.submap) if matches is None else (replace(s.submap, features=fs),
+                                                              replace(t.submap, features=ft))
+        return self.verifier.verify(S, T, matches, n_matches, C_dr, self.surface(t))
+
 
 class DrMethod(Method):
     """DR alone: a loop closure when the DR centres lie within the detector's base search radius (score: minus
@@ -68,24 +104,16 @@ class DrGicpMethod(Method):
 
     name, score_name = "dr_gicp", "verified + overlap fraction"
     threshold = 1.0
+    verifies = True
 
     def __init__(self, cfg: EvaluationConfig):
-        from ...detection.verify import PairVerifier
-        from ...verification.drift import DriftModel
-
-        det = cfg.pipeline.detection
-        self.verifier = PairVerifier(replace(det, verification=replace(det.verification, try_dr_prior=True)),
-                                     drift=cfg.pipeline.drift)
-        self.drift = DriftModel(cfg.pipeline.drift)
+        self.verification = PairVerification(cfg, try_dr_prior=True)
 
     def features(self, cloud):
-        from ...verification.surface import build_surface
-
-        return build_surface(np.asarray(cloud.submap.points, dtype=float))
+        return self.verification.surface(cloud)
 
     def detect(self, s, t, fs, ft, pair):
-        C_dr = self.drift.segment_covariance(abs(s.submap.travelled_m - t.submap.travelled_m))
-        v = self.verifier.verify(s.submap, t.submap, None, 0, C_dr, ft)
+        v = self.verification(s, t, None, 0)
         n_fit = max(len(s.submap.points[::2]), 1)
         q = max((h.fit.overlap for h in v.hypotheses), default=0) / n_fit
         ok = v.status == "closure"
@@ -93,6 +121,9 @@ class DrGicpMethod(Method):
 
     def coarse(self, s, t, fs, ft, pair, det):
         return pair.T_prior, "dr"
+
+    def verify(self, s, t, fs, ft, pair, det):
+        return det.data  # detection is the verification
 
 
 class PssMethod(Method):
@@ -127,11 +158,13 @@ class OursMethod(Method):
     """The learned front-end: embed each cloud once, match with the detector's settings, RANSAC + SVD."""
 
     name, score_name = "ours", "matches"
+    verifies = True
 
     def __init__(self, embed: Callable[[Submap], SubmapFeatures], cfg: EvaluationConfig):
         self.embed = embed
         self.det = cfg.pipeline.detection
         self.threshold = float(self.det.matching.min_matches)
+        self.verification = PairVerification(cfg)
 
     def features(self, cloud):
         f = self.embed(cloud.submap)
@@ -154,6 +187,9 @@ class OursMethod(Method):
             return c.T_target_source, "ransac_svd"
         k = min(self.det.registration.svd_max_matches, len(Ps))  # the paper's plain SVD on the best matches
         return svd_align(Ps[:k], Pt[:k]), "svd_fallback"
+
+    def verify(self, s, t, fs, ft, pair, det):
+        return self.verification(s, t, det.data, int(det.data.num_matches), fs, ft)
 
 
 class BowMethod(Method):

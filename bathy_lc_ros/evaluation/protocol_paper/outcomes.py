@@ -28,6 +28,13 @@ class PairOutcome:
     time_detect_s: float = 0.0
     time_coarse_s: float = 0.0
     time_gicp_s: float = 0.0
+    verify_status: str = ""  # the online detector's verdict on a detected pair ('closure' or why not); '' = none
+    err_verified: tuple[float, float] = (float("nan"), float("nan"))  # the verified closure's (m, deg) vs GT
+    time_verify_s: float = 0.0
+
+    @property
+    def verified(self) -> bool:
+        return self.verify_status == "closure"
 
     @property
     def registered(self) -> bool:

@@ -1,4 +1,5 @@
-"""Running the methods over the test set's pairs: detection on all, registration (coarse + GICP) on positives."""
+"""Running the methods over the test set's pairs: detection on all, verification of the detected ones (ours,
+dr_gicp), registration (coarse + GICP) on positives."""
 from __future__ import annotations
 
 import time
@@ -29,7 +30,8 @@ def consistency_of(s: Submap, t: Submap, T_target_source: np.ndarray, cc) -> flo
 
 def evaluate_pairs(ts: TestSet, methods: list[Method], cfg: EvaluationConfig, progress: bool = False
                    ) -> tuple[dict[str, list[PairOutcome]], dict[str, dict[int, float]]]:
-    """Run every method over every pair: detection on all pairs, registration (coarse + GICP) on positives."""
+    """Run every method over every pair: detection on all pairs, the detector's verification on the detected ones
+    (methods that verify), registration (coarse + GICP) on positives."""
     reg_cfg, cc = cfg.pipeline.detection.registration, cfg.pipeline.detection.consistency
     outcomes: dict[str, list[PairOutcome]] = {}
     ftimes: dict[str, dict[int, float]] = {}
@@ -55,6 +57,13 @@ def evaluate_pairs(ts: TestSet, methods: list[Method], cfg: EvaluationConfig, pr
             if p.positive:
                 o.rms_gt = consistency_of(s.submap, t.submap, p.T_true, cc)
             o.err_dr = relative_pose_error(p.T_prior, p.T_true)
+            if meth.verifies and det.accepted:  # what the online detector would publish for this pair
+                t0 = time.perf_counter()
+                v = meth.verify(s, t, fs, fT, p, det)
+                o.time_verify_s = time.perf_counter() - t0
+                o.verify_status = v.status
+                if v.closure is not None:
+                    o.err_verified = relative_pose_error(v.closure.T_target_source, p.T_true)
             if p.positive:
                 t0 = time.perf_counter()
                 T_c, o.status = meth.coarse(s, t, fs, fT, p, det)
@@ -85,7 +94,7 @@ def run_paper_protocol(data: MissionData, cfg: EvaluationConfig, methods=("ours"
     ts = test_set or build_test_set(data, cfg, progress)
     ms = make_methods(methods, cfg, embed, vocabulary, bow_threshold)
     outcomes, ftimes = evaluate_pairs(ts, ms, cfg, progress)
-    summary = summarize_outcomes(ts, outcomes, ms, ftimes)
+    summary = summarize_outcomes(ts, outcomes, ms, ftimes, (cfg.online.tolerance_m, cfg.online.tolerance_deg))
     summary["mission"] = data.name
     info = dict(bow_info or {})
     if any(m.name == "bow" for m in ms):

@@ -35,8 +35,33 @@ def _reg_summary(os_: list[PairOutcome]) -> dict:
     }
 
 
+def verified_summary(os_: list[PairOutcome], tolerance: tuple[float, float]) -> dict:
+    """After the detector's verification: a verified positive within ``tolerance`` (m, deg) of the truth is
+    correct; a verified negative, or a verified positive beyond it, is wrong. Recall over all positives."""
+    tol_m, tol_deg = tolerance
+    pos = [o for o in os_ if o.positive]
+    ver = [o for o in os_ if o.verified]
+    correct = [o for o in ver if o.positive and o.err_verified[0] <= tol_m and o.err_verified[1] <= tol_deg]
+    statuses: dict[str, int] = {}
+    for o in os_:
+        if o.verify_status:
+            statuses[o.verify_status] = statuses.get(o.verify_status, 0) + 1
+    return {
+        "tolerance_m": tol_m, "tolerance_deg": tol_deg, "verified": len(ver), "correct": len(correct),
+        "wrong_pose": sum(o.positive for o in ver) - len(correct),
+        "false_positives": sum(not o.positive for o in ver),
+        "precision": len(correct) / len(ver) if ver else float("nan"),
+        "recall": len(correct) / len(pos) if pos else float("nan"),
+        "err_m": summarize([o.err_verified[0] for o in ver if o.positive]),
+        "err_deg": summarize([o.err_verified[1] for o in ver if o.positive]),
+        "statuses": statuses,
+        "verify_per_pair_s": summarize([o.time_verify_s for o in os_ if o.verify_status]),
+    }
+
+
 def summarize_outcomes(ts: TestSet, outcomes: dict[str, list[PairOutcome]], methods: list[Method],
-                       ftimes: dict[str, dict[int, float]]) -> dict:
+                       ftimes: dict[str, dict[int, float]], tolerance: tuple[float, float] = (2.0, 2.0)) -> dict:
+    """Per method; ``tolerance`` (m, deg): a verified closure is correct within it (``after_verification``)."""
     by = {m.name: m for m in methods}
     out: dict[str, Any] = {"test_set": ts.stats, "methods": {}}
     ours_tp = {o.pair for o in outcomes.get("ours", []) if o.positive and o.detected}
@@ -60,6 +85,7 @@ def summarize_outcomes(ts: TestSet, outcomes: dict[str, list[PairOutcome]], meth
         else:
             tps = pos
         d["all_positives"] = _reg_summary(pos)
+        d["after_verification"] = verified_summary(os_, tolerance) if m.verifies else None
         d["ours_true_positives"] = _reg_summary([o for o in pos if o.pair in ours_tp]) if ours_tp else None
         statuses: dict[str, int] = {}
         for o in pos:
