@@ -21,7 +21,10 @@ poses, after the method's coarse registration and after GICP, pose errors agains
 Registration runs on every positive pair (so methods can be compared over the same pairs, e.g. ours' true
 positives as in the paper's Table III); a coarse result that rotates more than
 ``registration.max_rotation_from_prior_deg`` from DR is rejected like the detector does, and a failed
-registration keeps the DR pose (status ``*_kept_dr``), GICP then starting from DR.
+registration keeps the DR pose (status ``*_kept_dr``), GICP then starting from DR. After verification (``ours``,
+``dr_gicp``): every detected pair, positive or negative, goes through the online detector's verification
+(detection/verify.py under the drift model's DR covariance); what it would publish is scored against the truth
+within the online protocol's tolerance (``after_verification``: correct, wrong poses, verified negatives).
 
 Modules: :mod:`.mission_data` (MissionData: pings and poses, clouds cut like submaps), :mod:`.revisit`
 (revisit pings), :mod:`.pairs` (build_test_set), :mod:`.methods`, :mod:`.runner` (evaluate_pairs,
