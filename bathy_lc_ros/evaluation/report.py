@@ -211,7 +211,7 @@ def verified_table(ps: dict) -> str:
     if not rows:
         return ""
     out = ["| method | verified | correct | wrong pose | negatives verified | precision | recall | err m / ° (median) "
-           "| top rejections | verify s/pair |", "|" + "---|" * 10]
+           "| top rejections | verify s/pair after detection |", "|" + "---|" * 10]
     for n, v in rows:
         rej = sorted(((k, c) for k, c in v["statuses"].items() if k != "closure"), key=lambda kc: -kc[1])[:4]
         med = lambda key: (v.get(key) or {}).get("median")  # noqa: E731
