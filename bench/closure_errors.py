@@ -11,7 +11,9 @@ and across the weakest direction fit worse beyond chance (verification/resolutio
 shift: along inf, across finite is a valley, the case ``verification.resolution_min_z: 3`` rejects; the verifier
 tests the clouds undistorted by its refinement, this the recorded ones), and the error to the *rigid truth*
 (evaluation/rigid_truth.py: the best rigid fit of the truly placed points; where it differs from the anchors'
-truth by metres, DR's distortion within the submaps, not the registration, put the closure off). SIMULATION.
+truth by metres, DR's distortion within the submaps, not the registration, put the closure off), and the error
+of the closure re-expressed between the vehicle poses at the pings nearest its overlap's centroid in each submap,
+against GT at those times (docs/verification.md: tied to the overlap's times, not adopted). SIMULATION.
 """
 from __future__ import annotations
 
@@ -21,12 +23,13 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from bathy_lc_ros.config.evaluation import load_evaluation_config
 from bathy_lc_ros.evaluation.families import simulate_one
 from bathy_lc_ros.evaluation.rigid_truth import rigid_truth
 from bathy_lc_ros.evaluation.protocol_online import run_online_protocol
-from bathy_lc_ros.geometry import pose_error, se3_delta
+from bathy_lc_ros.geometry import inv, pose_error, se3_delta, transform_points
 from bathy_lc_ros.verification.information import constraint_information
 from bathy_lc_ros.verification.resolution import shift_resolution, weakest_horizontal_direction
 from bathy_lc_ros.verification.surface import build_surface
@@ -35,6 +38,24 @@ from bathy_lc_ros.verification.surface import build_surface
 def sigma_along(C: np.ndarray, u: np.ndarray) -> float:
     """sqrt(u^T C u) for the (2, 2) block ``C`` and a unit vector ``u``."""
     return math.sqrt(max(float(u @ C @ u), 0.0))
+
+
+def overlap_times_error(lc, s, t, dr, gt, overlap_m: float = 2.0) -> float:
+    """Horizontal error (m) of ``lc`` re-expressed between the DR poses at the pings (of each submap's window)
+    nearest its overlap's centroid, against GT at those two stamps."""
+    Ps, Pt = np.asarray(s.points, dtype=float), np.asarray(t.points, dtype=float)
+    d, _ = cKDTree(Pt).query(transform_points(lc.T_target_source, Ps))
+    c_s = Ps[d < overlap_m].mean(axis=0)
+    c_t = transform_points(lc.T_target_source, c_s[None])[0]
+
+    def nearest(sm, c):  # (stamp, T_submap_base) of the window's ping nearest c in xy
+        m = (dr.stamps_ns >= sm.first_ping_stamp_ns) & (dr.stamps_ns <= sm.last_ping_stamp_ns)
+        T_sub_base = inv(sm.T_odom_submap) @ dr.poses[m]
+        k = int(np.argmin(np.hypot(*(T_sub_base[:, :2, 3] - c[:2]).T)))
+        return int(dr.stamps_ns[m][k]), T_sub_base[k]
+
+    (st_s, T_s_b), (st_t, T_t_b) = nearest(s, c_s), nearest(t, c_t)
+    return pose_error(inv(T_t_b) @ lc.T_target_source @ T_s_b, gt.relative(st_t, st_s))[0]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     by_id = {s.id: s for s in r.pipeline.submaps}
     print(f"{a.preset} seed {a.seed} (SIMULATION): {len(r.pipeline.closures)} kept closures; axis {a.axis_deg:.0f} deg")
     print("source target  err_m  yaw_deg  dir_vs_axis_deg  sigma_pub_m  sigma_data_m  weakest_slope  along_m  across_m"
-          "  rigid_err_m  rigid_vs_anchor_m")
+          "  rigid_err_m  rigid_vs_anchor_m  overlap_times_err_m")
     for lc in r.pipeline.closures:
         s, t = by_id[lc.source_id], by_id[lc.target_id]
         T_true = r.gt.relative(t.stamp_ns, s.stamp_ns)
@@ -74,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{lc.source_id:6d} {lc.target_id:6d}  {e:5.2f}  {math.degrees(abs(d[5])):7.2f}  {rel:15.1f}  "
               f"{sigma_along(np.asarray(lc.covariance)[:2, :2], u):11.2f}  "
               f"{sigma_along(info.covariance[:2, :2], u):12.2f}  {info.effective_slopes[0]:13.4f}  {res[0]:7.1f}  "
-              f"{res[1]:8.1f}  {rigid[0]:11.2f}  {rigid[1]:17.2f}"
+              f"{res[1]:8.1f}  {rigid[0]:11.2f}  {rigid[1]:17.2f}  "
+              f"{overlap_times_error(lc, s, t, r.pipeline.dr, r.gt):19.2f}"
               + ("" if e <= 2.0 and math.degrees(abs(d[5])) <= 2.0 else "  (outside 2 m / 2 deg)"))
     return 0
 
