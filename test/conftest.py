@@ -34,14 +34,3 @@ def ros_env(domain_id: int) -> dict:
     env["PYTHONUNBUFFERED"] = "1"
     return env
 
-
-# the longest files first (serial seconds measured at 4cb7beb, 2 cores): with `make test`'s two xdist workers
-# (--dist loadfile, files handed out in this order) neither is left alone with a long file at the end
-LONGEST_FIRST = ("test_e2e_ros.py", "test_process.py", "test_backend_robust.py", "test_output_safety.py",
-                 "test_backend_dr_scale.py", "test_backend.py", "test_eval_any_bag.py", "test_faults_bags.py",
-                 "test_nodes_replay.py", "test_nodes_shutdown.py", "test_embed_ahead.py", "test_faults_signals.py")
-
-
-def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the others keep their order
