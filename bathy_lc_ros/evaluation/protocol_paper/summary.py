@@ -2,6 +2,7 @@
 paper's own numbers to compare them with."""
 from __future__ import annotations
 
+from collections import Counter
 from typing import Any
 
 from ..metrics import ConfusionMatrix, precision_recall_curve, summarize
@@ -42,10 +43,7 @@ def verified_summary(os_: list[PairOutcome], tolerance: tuple[float, float]) -> 
     pos = [o for o in os_ if o.positive]
     ver = [o for o in os_ if o.verified]
     correct = [o for o in ver if o.positive and o.err_verified[0] <= tol_m and o.err_verified[1] <= tol_deg]
-    statuses: dict[str, int] = {}
-    for o in os_:
-        if o.verify_status:
-            statuses[o.verify_status] = statuses.get(o.verify_status, 0) + 1
+    statuses = dict(Counter(o.verify_status for o in os_ if o.verify_status))
     return {
         "tolerance_m": tol_m, "tolerance_deg": tol_deg, "verified": len(ver), "correct": len(correct),
         "wrong_pose": sum(o.positive for o in ver) - len(correct),
@@ -60,7 +58,7 @@ def verified_summary(os_: list[PairOutcome], tolerance: tuple[float, float]) -> 
 
 
 def summarize_outcomes(ts: TestSet, outcomes: dict[str, list[PairOutcome]], methods: list[Method],
-                       ftimes: dict[str, dict[int, float]], tolerance: tuple[float, float] = (2.0, 2.0)) -> dict:
+                       ftimes: dict[str, dict[int, float]], tolerance: tuple[float, float]) -> dict:
     """Per method; ``tolerance`` (m, deg): a verified closure is correct within it (``after_verification``)."""
     by = {m.name: m for m in methods}
     out: dict[str, Any] = {"test_set": ts.stats, "methods": {}}
