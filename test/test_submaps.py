@@ -132,6 +132,30 @@ def test_grid_sample_is_even_like_fps_and_exact_in_count(rng):
     assert len(grid_sample(P[:100], 200, np.random.default_rng(0))) == 100  # fewer points than asked: all
 
 
+def test_grid_mean_averages_the_noise_down_and_outvotes_spikes(rng):
+    from bathy_lc_ros.ingest.submaps import grid_mean, grid_sample
+    xy = rng.uniform(-100, 100, (60000, 2))
+    truth = seabed(xy[:, 0], xy[:, 1])
+    P = np.column_stack([xy, truth + rng.normal(0, 0.2, len(xy))])  # 0.2 m range noise, ~7 points per cell
+    spikes = rng.choice(len(P), 300, replace=False)
+    P[spikes, 2] += 25.0
+    n = 8192
+    G = grid_mean(P, n, np.random.default_rng(0))
+    assert G.shape == (n, 3)
+    np.testing.assert_array_equal(G, grid_mean(P, n, np.random.default_rng(0)))  # seeded
+    err_mean = G[:, 2] - seabed(G[:, 0], G[:, 1])
+    picked = P[grid_sample(P, n, np.random.default_rng(0))]
+    err_pick = picked[:, 2] - seabed(picked[:, 0], picked[:, 1])
+    assert np.std(err_mean) < 0.6 * np.std(err_pick[np.abs(err_pick) < 5])  # noise averaged down
+    assert np.abs(err_mean).max() < 5.0 * 0.2 + 0.5  # no spike survives its cell
+    # the cells tile the data evenly: every point lies within ~2 cell sizes of a cell point
+    from scipy.spatial import cKDTree
+    cell = np.sqrt(200.0 * 200.0 / n)
+    assert np.percentile(cKDTree(G[:, :2]).query(P[:, :2])[0], 99) < 2.0 * cell
+    small = P[:100]
+    np.testing.assert_array_equal(grid_mean(small, 200, np.random.default_rng(0)), small)  # fewer: all
+
+
 def test_odometry_buffer_from_trajectory_matches_add():
     stamps = np.arange(5) * 10**9
     poses = np.stack([geo.make_T(geo.rot_z(0.1 * i), [i, 2.0 * i, 0]) for i in range(5)])

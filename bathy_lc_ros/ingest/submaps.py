@@ -2,8 +2,8 @@
 
 A submap is centred on a ping every ``spacing_m`` of DR travel. It holds every beam return within
 ``radius_m`` (xy) of the centre ping's vehicle position, from pings within ``window_m`` of DR travel before
-and after the centre ping, downsampled (random, spike filter, then grid or farthest-point) to ``num_points``
-and expressed in the submap frame = DR pose of base_link at the centre ping.
+and after the centre ping, downsampled (random, spike filter, then grid or farthest-point; or a mean grid)
+to ``num_points`` and expressed in the submap frame = DR pose of base_link at the centre ping.
 """
 from __future__ import annotations
 
@@ -62,17 +62,9 @@ def spike_mask(points: np.ndarray, k: int, min_dz: float, mad_factor: float) -> 
     return np.abs(points[:, 2] - med) <= np.maximum(min_dz, mad_factor * sigma)
 
 
-def grid_sample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Indices of ``n`` spatially even samples of (N, 3) ``points``: a fast stand-in for FPS on 2.5-D seabed.
-
-    The xy cell size is the largest (bisection, 1 % tolerance) giving >= n occupied cells; each cell keeps the
-    point nearest its centre; surplus cells are dropped at random. O(N log N) per step vs FPS's O(N n).
-    """
-    N = len(points)
-    if n >= N:
-        return np.arange(N)
-    xy = points[:, :2] - points[:, :2].min(axis=0)
-
+def _grid_cells(xy: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """The largest xy cell size (bisection, 1 % tolerance) giving >= ``n`` occupied cells of (N, 2) ``xy``
+    (>= 0); -> (cell key (N,), cell index (N, 2), cell size)."""
     def cells(c: float) -> tuple[np.ndarray, np.ndarray]:
         ij = np.floor(xy / c).astype(np.int64)
         key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
@@ -86,7 +78,21 @@ def grid_sample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndar
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if len(np.unique(cells(mid)[0])) >= n else (lo, mid)
     key, ij = cells(lo)
-    d2 = np.sum((xy - (ij + 0.5) * lo) ** 2, axis=1)
+    return key, ij, lo
+
+
+def grid_sample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of ``n`` spatially even samples of (N, 3) ``points``: a fast stand-in for FPS on 2.5-D seabed.
+
+    The xy cell size is the largest (bisection, 1 % tolerance) giving >= n occupied cells; each cell keeps the
+    point nearest its centre; surplus cells are dropped at random. O(N log N) per step vs FPS's O(N n).
+    """
+    N = len(points)
+    if n >= N:
+        return np.arange(N)
+    xy = points[:, :2] - points[:, :2].min(axis=0)
+    key, ij, c = _grid_cells(xy, n)
+    d2 = np.sum((xy - (ij + 0.5) * c) ** 2, axis=1)
     order = np.lexsort((d2, key))  # by cell, nearest the cell centre first
     first = order[np.concatenate([[True], np.diff(key[order]) != 0])]
     if len(first) > n:
@@ -94,10 +100,40 @@ def grid_sample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndar
     return np.sort(first)
 
 
+def grid_mean(points: np.ndarray, n: int, rng: np.random.Generator, clip_m: float = 3.0) -> np.ndarray:
+    """``n`` cell points of (N, 3) ``points`` -> (min(n, N), 3): the grid of :func:`grid_sample`, each occupied
+    cell's point = the mean of its points within ``clip_m`` (z) of the cell's median (a gridded surface, as
+    hydrographic DTMs are built; the mean of xyz together is exact on a plane). With k points per cell the
+    sonar's range noise falls ~sqrt(k)-fold, and a spike is outvoted where its cell holds three or more points.
+    Surplus cells are dropped at random; the cells come in key order.
+    """
+    N = len(points)
+    if n >= N:
+        return np.asarray(points, dtype=np.float64).copy()
+    xy = points[:, :2] - points[:, :2].min(axis=0)
+    key, _, _ = _grid_cells(xy, n)
+    order = np.lexsort((points[:, 2], key))  # by cell, then by z
+    P, k_sorted = points[order], key[order]
+    starts = np.flatnonzero(np.concatenate([[True], np.diff(k_sorted) != 0]))
+    counts = np.diff(np.append(starts, N))
+    median = P[starts + (counts - 1) // 2, 2]  # the lower median: one of the cell's points, so it always passes
+    cell = np.repeat(np.arange(len(starts)), counts)
+    w = (np.abs(P[:, 2] - median[cell]) <= clip_m).astype(np.float64)
+    out = np.stack([np.bincount(cell, w * P[:, i]) for i in range(3)], axis=1) / np.bincount(cell, w)[:, None]
+    if len(out) > n:
+        out = out[np.sort(rng.choice(len(out), n, replace=False))]
+    return out
+
+
 def downsample(points: np.ndarray, cfg: SubmapConfig, rng: np.random.Generator) -> np.ndarray:
-    """Random subsample to ``presample_points``, spike filter, ``cfg.downsample`` to ``num_points``.
+    """Random subsample to ``presample_points``, spike filter, ``cfg.downsample`` to ``num_points``;
+    ``grid_mean`` grids every point first (no presample) and spike-filters the cells.
 
     (N, 3) -> (<= num_points, 3)."""
+    if cfg.downsample == "grid_mean":
+        if len(points) > cfg.num_points:
+            points = grid_mean(points, cfg.num_points, rng, cfg.outlier_min_dz_m)
+        return points[spike_mask(points, cfg.outlier_neighbors, cfg.outlier_min_dz_m, cfg.outlier_mad_factor)]
     if len(points) > cfg.presample_points:
         points = points[np.sort(rng.choice(len(points), cfg.presample_points, replace=False))]
     points = points[spike_mask(points, cfg.outlier_neighbors, cfg.outlier_min_dz_m, cfg.outlier_mad_factor)]
