@@ -287,10 +287,10 @@ def test_closures_distortion_measures_the_similarity_that_relative_poses_cannot_
         pairs = _fly_with_crossings(pg, gt, dr, t, travel, measured, sig)
         return _ate(pg, gt), pg, pairs
 
-    ate_plain, pg_plain, _ = run(BackendConfig(distortion_bias="course_scale"), False)
-    ate_off, _, _ = run(BackendConfig(distortion_bias="off"), True)
-    ate_dist, pg, pairs = run(BackendConfig(distortion_bias="course_scale"), True)
-    ate_course, pg_course, _ = run(BackendConfig(distortion_bias="course"), True)
+    ate_plain, pg_plain, _ = run(BackendConfig(distortion_bias="course_scale", distortion_bias_min_closures=1), False)
+    ate_off, _, _ = run(BackendConfig(distortion_bias="off", distortion_bias_min_closures=1), True)
+    ate_dist, pg, pairs = run(BackendConfig(distortion_bias="course_scale", distortion_bias_min_closures=1), True)
+    ate_course, pg_course, _ = run(BackendConfig(distortion_bias="course", distortion_bias_min_closures=1), True)
     est = pg.dr_bias()
     print(f"ATE DR {ate_dr:.2f} m; closures {ate_plain:.2f} m; with their distortion {ate_dist:.2f} m "
           f"(scale {est.scale * 100:.2f} %, course {math.degrees(est.course_rad):.2f} deg)")
@@ -324,7 +324,7 @@ def test_closures_distortion_carries_the_drift_s_share_and_the_bias_is_still_fou
         shares.append(share)
         return np.array([math.radians(course), scale]) + share + rng.normal(0.0, sig)
 
-    pg = PoseGraph(BackendConfig(distortion_bias="course_scale"))
+    pg = PoseGraph(BackendConfig(distortion_bias="course_scale", distortion_bias_min_closures=1))
     _fly_with_crossings(pg, gt, dr, t, travel, measured, sig)
     est = pg.dr_bias()
     mean_share = np.abs(np.mean(shares, axis=0))
@@ -336,6 +336,34 @@ def test_closures_distortion_carries_the_drift_s_share_and_the_bias_is_still_fou
     assert f"course {math.degrees(est.course_rad):+.2f} deg" in text and "4 closures measure it" in text, text
     assert mean_share[0] > math.radians(0.2) and mean_share[1] > 0.002  # reading it as the bias would be wrong
     assert abs(math.degrees(est.course_rad) - course) < 0.1 and abs(est.scale - scale) < 0.001
+
+
+def test_a_few_distortion_measurements_do_not_turn_the_whole_mission():
+    """DR with no course bias; every closure's distortion reads a confident -1 deg shear (one place's heading
+    excursion or relief bias). With fewer closures than ``distortion_bias_min_closures`` carrying one, none of them
+    enters: the map is the relative poses' alone. At the threshold they all enter and turn the mission; when
+    closures leave the graph again below it, so do all the measurements."""
+    gt, dr, t, travel = _lawnmower(scale=0.0, course_deg=0.0, drift=(0.0, 0.0))
+    sig = np.array([math.radians(0.3), 0.003])
+    wrong = lambda k, j: np.array([math.radians(-1.0), 0.0])  # noqa: E731
+
+    def run(n_min):
+        pg = PoseGraph(BackendConfig(distortion_bias="course", distortion_bias_min_closures=n_min))
+        return pg, _fly_with_crossings(pg, gt, dr, t, travel, wrong, sig)
+
+    plain = PoseGraph(BackendConfig(distortion_bias="off"))
+    _fly_with_crossings(plain, gt, dr, t, travel, wrong, sig)
+    pg, pairs = run(len(_fly_with_crossings(PoseGraph(), gt, dr, t, travel)) + 1)
+    assert pg.stats["closures_accepted"] == len(pairs) == 4
+    assert pg.stats["dr_bias"]["distortion_measurements"] == 4 and not pg.stats["dr_bias"]["distortion_in_graph"]
+    assert abs(math.degrees(pg.dr_bias().course_rad)) < 1e-3
+    assert _ate(pg, gt) == pytest.approx(_ate(plain, gt), abs=1e-3)
+    pg4, pairs = run(4)
+    assert pg4.stats["dr_bias"]["distortion_in_graph"] and math.degrees(pg4.dr_bias().course_rad) < -0.3
+    assert _ate(pg4, gt) > _ate(plain, gt) + 0.5  # what the guard keeps out
+    pg4.remove_loop_closure(*pairs[0], "test")  # 3 left: every measurement leaves with the 4th
+    assert not pg4.stats["dr_bias"]["distortion_in_graph"]
+    assert abs(math.degrees(pg4.dr_bias().course_rad)) < 1e-3
 
 
 def test_a_shared_systematic_error_bounds_what_many_distortion_measurements_tell():

@@ -225,7 +225,7 @@ def test_a_joint_prior_map_s_own_closures_do_not_measure_this_mission_s_dr_bias(
                        geo.inv(truth[i]) @ truth[n - 1 - i], cov, 20, 1, 1,
                        distortion=np.array([np.radians(3.0), 0.0]), distortion_covariance=np.diag([1e-6, 1e-6]))
            for i in range(0, n // 2 - 1, 3)]
-    g = PoseGraph(BackendConfig(distortion_bias="course"))
+    g = PoseGraph(BackendConfig(distortion_bias="course", distortion_bias_min_closures=1))
     g.add_prior_map(prior, PriorMapConfig(poses="joint"), dr, own)
     assert g.stats["closures_accepted"] == len(own)
     for i, T in enumerate(truth):

@@ -228,6 +228,27 @@ class ClosureSelection:
         del self._pairs[frozenset(pair)]
         self._status[pair] = status
 
+    def _factors_of(self, pair: Key) -> tuple:
+        """The factors a closure puts into the graph: its relative pose, and its distortion measurement of the DR
+        bias once enough closures in the graph measure it (``distortion_bias_min_closures``)."""
+        rec = self._closures[pair]
+        return rec.factors if self._distortion_active else (rec.factor,)
+
+    def _sync_distortion(self) -> None:
+        """Bring the closures' distortion measurements of the bias into the graph, or take them out, when the
+        number of closures in the graph that carry one crosses ``distortion_bias_min_closures``: a mission-wide
+        course bias is inferred from them, and a few (often one place, seen by neighbouring sources) cannot tell
+        it from a local heading excursion or the relief's bias there. Rebuilds iSAM2 on a change."""
+        n = sum(bool(self._closures[k].extra) for k in self._kept)
+        want = n >= self.config.distortion_bias_min_closures
+        if want != self._distortion_active:
+            log.info("DR bias: the distortion measurements of %d closure(s) %s the graph", n,
+                     "enter" if want else "leave")
+            self._distortion_active = want
+            self._graph_cache = None
+            self._version += 1
+            self._rebuild()
+
     def _reconcile(self, before: set[Key]) -> None:
         """Make the graph's closure factors = the clique members that pass the gate (module docstring)."""
         while True:
@@ -256,6 +277,7 @@ class ClosureSelection:
                 break
             for k in self._add_factors(passed):
                 self._drop(k, "update_failed")
+        self._sync_distortion()
         after = set(self._kept)
         self._last = ClosureChanges(tuple(k for k in self._kept if k not in before),
                                     tuple(sorted(before - after)))
@@ -310,7 +332,7 @@ class ClosureSelection:
         """Add the closures' factors in one update (one at a time if that fails) → those iSAM2 refused."""
         g = gtsam.NonlinearFactorGraph()
         for k in pairs:
-            for f in self._closures[k].factors:
+            for f in self._factors_of(k):
                 g.add(f)
         result = self._update(g, gtsam.Values(), self.config.iterations_per_closure)
         if result is None:
@@ -322,7 +344,7 @@ class ClosureSelection:
             return [k for p in pairs for k in self._add_factors([p])]
         idx = iter(result.getNewFactorsIndices())
         for k in pairs:
-            self._kept[k] = tuple(int(next(idx)) for _ in self._closures[k].factors)
+            self._kept[k] = tuple(int(next(idx)) for _ in self._factors_of(k))
         self._graph_cache = None
         self._version += 1
         return []

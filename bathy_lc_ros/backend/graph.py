@@ -57,6 +57,7 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
         self._closures: dict[Key, _Closure] = {}  # the pool, by (source_id, target_id)
         self._pairs: dict[frozenset, Key] = {}
         self._kept: dict[Key, tuple[int, ...]] = {}  # closures in the graph -> their iSAM2 factor indices
+        self._distortion_active = False  # the kept closures' distortion measurements in the graph (closures.py)
         self._pool = ConsistencyPool(chi2_threshold(6, c.pcm_level), enabled=c.pcm)
         self._gate_threshold = chi2_threshold(6, c.gate_level)
         self._version = 0  # bumped whenever the set of closure factors changes
@@ -87,7 +88,7 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
             g = gtsam.NonlinearFactorGraph()
             g.push_back(self._base)
             for k in self._kept:
-                for f in self._closures[k].factors:
+                for f in self._factors_of(k):
                     g.add(f)
             self._graph_cache = g
         return self._graph_cache
@@ -350,7 +351,7 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
         if g.size():
             idx = iter(list(self._isam.update(g, self._estimate).getNewFactorsIndices())[self._base.size():])
             for k in self._kept:  # the order of self._graph
-                self._kept[k] = tuple(int(next(idx)) for _ in self._closures[k].factors)
+                self._kept[k] = tuple(int(next(idx)) for _ in self._factors_of(k))
             self._estimate = self._isam.calculateEstimate()
 
     def update(self, iterations: int = 1) -> None:
@@ -447,6 +448,7 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
                               "drift_mps": list(bias.drift_mps)}
             if self.config.distortion_bias != "off":  # the closures in the graph that measure it by their distortion
                 out["dr_bias"]["distortion_measurements"] = sum(bool(self._closures[k].extra) for k in self._kept)
+                out["dr_bias"]["distortion_in_graph"] = self._distortion_active
                 if self._estimate.exists(distortion_error_key(0)):
                     e = self._estimate.atVector(distortion_error_key(0))
                     out["dr_bias"]["distortion_error"] = {"shear_deg": float(np.degrees(e[0])), "stretch": float(e[1])}

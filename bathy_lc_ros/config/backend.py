@@ -86,6 +86,15 @@ class BackendConfig:
                                                   "error beyond its noise. 0 = none (independent measurements).")
     distortion_bias_systematic_scale: float = param(0.0015, min=0.0, max=0.05, help="The same for the stretch "
                                                     "(course_scale): 0.0015 = 0.15 % (measured 0.13 %).")
+    distortion_bias_min_closures: int = param(5, min=1, max=1000, help="With distortion_bias: the closures' "
+                                              "distortion measurements enter the graph only while at least this "
+                                              "many closures in it carry one (fewer: none of them). They rotate "
+                                              "the whole mission about its start, and a few, often one place seen "
+                                              "by neighbouring sources, cannot tell a constant course bias from a "
+                                              "local heading excursion or the relief's bias there. Measured "
+                                              "(SIMULATION, low_relief+rand seed 2, 2 closures, shear -0.8 / -1.1 "
+                                              "deg where the vehicle's bias was +0.4): ATE 12.96 (DR) -> 20.02 m "
+                                              "with them, 6.57 m without.")
     dr_bias_drift_sigma_mps: float = param(0.01, min=1e-6, max=2.0, help="DR bias prior: constant position drift "
                                            "sigma per horizontal axis, m/s.")
     dr_scale_learning: bool = param(True, help="Learn DR's real quality from the closures (backend/dr_scale.py): "

@@ -187,6 +187,7 @@
       distortion_bias: course
       distortion_bias_systematic_deg: 0.15
       distortion_bias_systematic_scale: 0.0015
+      distortion_bias_min_closures: 5
       dr_bias_drift_sigma_mps: 0.01
       dr_scale_learning: true
       dr_scale_min_closures: 5
