@@ -127,15 +127,15 @@ def grid_mean(points: np.ndarray, n: int, rng: np.random.Generator, clip_m: floa
 
 def downsample(points: np.ndarray, cfg: SubmapConfig, rng: np.random.Generator) -> np.ndarray:
     """Random subsample to ``presample_points``, spike filter, ``cfg.downsample`` to ``num_points``;
-    ``grid_mean`` grids every point first (no presample) and spike-filters the cells.
+    ``grid_mean`` grids the presample first and spike-filters the cells.
 
     (N, 3) -> (<= num_points, 3)."""
+    if len(points) > cfg.presample_points:
+        points = points[np.sort(rng.choice(len(points), cfg.presample_points, replace=False))]
     if cfg.downsample == "grid_mean":
         if len(points) > cfg.num_points:
             points = grid_mean(points, cfg.num_points, rng, cfg.outlier_min_dz_m)
         return points[spike_mask(points, cfg.outlier_neighbors, cfg.outlier_min_dz_m, cfg.outlier_mad_factor)]
-    if len(points) > cfg.presample_points:
-        points = points[np.sort(rng.choice(len(points), cfg.presample_points, replace=False))]
     points = points[spike_mask(points, cfg.outlier_neighbors, cfg.outlier_min_dz_m, cfg.outlier_mad_factor)]
     if len(points) > cfg.num_points:
         if cfg.downsample == "fps":

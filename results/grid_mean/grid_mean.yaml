@@ -1,3 +1,4 @@
 pipeline:
   submaps:
     downsample: grid_mean
+    presample_points: 100000000
