@@ -1,0 +1,3 @@
+pipeline:
+  submaps:
+    downsample: grid_mean
