@@ -234,12 +234,16 @@ class ClosureSelection:
         rec = self._closures[pair]
         return rec.factors if self._distortion_active else (rec.factor,)
 
+    def _distortion_count(self) -> int:
+        """Closures in the graph that carry a distortion measurement of the bias (in force or not)."""
+        return sum(bool(self._closures[k].extra) for k in self._kept)
+
     def _sync_distortion(self) -> None:
         """Bring the closures' distortion measurements of the bias into the graph, or take them out, when the
         number of closures in the graph that carry one crosses ``distortion_bias_min_closures``: a mission-wide
         course bias is inferred from them, and a few (often one place, seen by neighbouring sources) cannot tell
         it from a local heading excursion or the relief's bias there. Rebuilds iSAM2 on a change."""
-        n = sum(bool(self._closures[k].extra) for k in self._kept)
+        n = self._distortion_count()
         want = n >= self.config.distortion_bias_min_closures
         if want != self._distortion_active:
             log.info("DR bias: the distortion measurements of %d closure(s) %s the graph", n,

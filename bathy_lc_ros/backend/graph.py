@@ -447,7 +447,7 @@ class PoseGraph(ClosureSelection, DrScaleLearning):
             out["dr_bias"] = {"scale": bias.scale, "course_deg": float(np.degrees(bias.course_rad)),
                               "drift_mps": list(bias.drift_mps)}
             if self.config.distortion_bias != "off":  # the closures in the graph that measure it by their distortion
-                out["dr_bias"]["distortion_measurements"] = sum(bool(self._closures[k].extra) for k in self._kept)
+                out["dr_bias"]["distortion_measurements"] = self._distortion_count()
                 out["dr_bias"]["distortion_in_graph"] = self._distortion_active
                 if self._estimate.exists(distortion_error_key(0)):
                     e = self._estimate.atVector(distortion_error_key(0))

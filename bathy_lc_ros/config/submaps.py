@@ -21,7 +21,8 @@ class SubmapConfig:
                             "like FPS and ~13x faster: bench/results/pipeline.md), fps (farthest-point, as the "
                             "paper and the training crops), random, or grid_mean (the presample gridded, each "
                             "cell's mean within outlier_min_dz_m of its median: the sonar's noise averaged down; "
-                            "with presample_points above the window's points, every point)", choices=("fps", "grid", "random", "grid_mean"))
+                            "with presample_points above the window's points, every point)",
+                            choices=("fps", "grid", "random", "grid_mean"))
     outlier_neighbors: int = param(12, min=0, help="spike filter before downsampling (FPS favours outliers): "
                                    "compare each point's z with the median z of its k nearest xy neighbours (0 = off)")
     outlier_min_dz_m: float = param(3.0, min=0.0, help="spike filter: reject |z - median| above "
