@@ -357,6 +357,7 @@ def test_a_few_distortion_measurements_do_not_turn_the_whole_mission():
     assert pg.stats["closures_accepted"] == len(pairs) == 4
     assert pg.stats["dr_bias"]["distortion_measurements"] == 4 and not pg.stats["dr_bias"]["distortion_in_graph"]
     assert abs(math.degrees(pg.dr_bias().course_rad)) < 1e-3
+    assert "4 closures carry a distortion measurement, kept out" in _bias_text(pg.stats["dr_bias"])
     assert _ate(pg, gt) == pytest.approx(_ate(plain, gt), abs=1e-3)
     pg4, pairs = run(4)
     assert pg4.stats["dr_bias"]["distortion_in_graph"] and math.degrees(pg4.dr_bias().course_rad) < -0.3

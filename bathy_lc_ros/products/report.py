@@ -78,7 +78,10 @@ def _bias_text(b: dict) -> str:
     text = (f"scale {b['scale'] * 100:+.2f} %, course {b['course_deg']:+.2f} deg, drift "
             f"({b['drift_mps'][0] * 1000:+.1f}, {b['drift_mps'][1] * 1000:+.1f}) mm/s")
     if "distortion_measurements" in b:
-        text += f"; {b['distortion_measurements']} closures measure it by their submaps' distortion"
+        n = b["distortion_measurements"]
+        text += (f"; {n} closures measure it by their submaps' distortion" if b.get("distortion_in_graph", True)
+                 else f"; {n} closures carry a distortion measurement, kept out (below "
+                      "backend.distortion_bias_min_closures)")
     return text
 
 
