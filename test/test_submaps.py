@@ -156,6 +156,36 @@ def test_grid_mean_averages_the_noise_down_and_outvotes_spikes(rng):
     np.testing.assert_array_equal(grid_mean(small, 200, np.random.default_rng(0)), small)  # fewer: all
 
 
+def test_sounding_noise_reads_the_sonar_noise_not_the_relief(rng):
+    from bathy_lc_ros.ingest.submaps import sounding_noise
+    xy = rng.uniform(-100, 100, (120000, 2))
+    for sigma in (0.05, 0.15, 0.4):
+        P = np.column_stack([xy, seabed(xy[:, 0], xy[:, 1]) + rng.normal(0, sigma, len(xy))])
+        assert sounding_noise(P) == pytest.approx(sigma, rel=0.1, abs=0.01)
+    tilted = np.column_stack([xy, 0.1 * xy[:, 0] + rng.normal(0, 0.15, len(xy))])  # a 10 % slope adds little
+    assert sounding_noise(tilted) == pytest.approx(0.15, rel=0.15)
+    assert np.isnan(sounding_noise(tilted[:150]))  # too few soundings to tell
+
+
+def test_grid_mean_averages_just_enough_soundings_for_the_noise_asked(rng):
+    """mean_noise_m: a quiet sonar gets the plain grid (bit for bit), a noisy one the averaged surface, its
+    noise brought down to about the asked level, not further."""
+    from bathy_lc_ros.ingest.submaps import downsample
+    xy = rng.uniform(-100, 100, (120000, 2))
+    truth = seabed(xy[:, 0], xy[:, 1])
+    auto = SubmapConfig(downsample="grid_mean", mean_noise_m=0.15)
+    quiet = np.column_stack([xy, truth + rng.normal(0, 0.15, len(xy))])
+    np.testing.assert_array_equal(downsample(quiet, auto, np.random.default_rng(1)),
+                                  downsample(quiet, SubmapConfig(downsample="grid"), np.random.default_rng(1)))
+    noisy = np.column_stack([xy, truth + rng.normal(0, 0.45, len(xy))])  # k = 9 soundings per cell
+    G = downsample(noisy, auto, np.random.default_rng(1))
+    assert len(G) == auto.num_points
+    err = G[:, 2] - seabed(G[:, 0], G[:, 1])
+    assert 0.1 < np.std(err) < 0.2  # ~0.15 m (0.45 m raw)
+    every = downsample(noisy, SubmapConfig(downsample="grid_mean", presample_points=10**8), np.random.default_rng(1))
+    assert np.std(every[:, 2] - seabed(every[:, 0], every[:, 1])) < 0.8 * np.std(err)  # all 15 a cell: further
+
+
 def test_odometry_buffer_from_trajectory_matches_add():
     stamps = np.arange(5) * 10**9
     poses = np.stack([geo.make_T(geo.rot_z(0.1 * i), [i, 2.0 * i, 0]) for i in range(5)])

@@ -21,8 +21,15 @@ class SubmapConfig:
                             "like FPS and ~13x faster: bench/results/pipeline.md), fps (farthest-point, as the "
                             "paper and the training crops), random, or grid_mean (the presample gridded, each "
                             "cell's mean within outlier_min_dz_m of its median: the sonar's noise averaged down; "
-                            "with presample_points above the window's points, every point)",
+                            "with presample_points above the window's points, every point; see mean_noise_m)",
                             choices=("fps", "grid", "random", "grid_mean"))
+    mean_noise_m: float = param(0.0, min=0.0, help="> 0, with downsample grid_mean: the window's sounding noise is "
+                                "estimated (ingest/submaps.py sounding_noise) and each cell averages just enough "
+                                "soundings, k = (noise / this)^2, to bring it down to this (the presample is k x "
+                                "num_points, presample_points unused); k below mean_min_soundings: downsample grid "
+                                "as it is. 0: every presampled sounding of the cell")
+    mean_min_soundings: float = param(2.0, min=1.0, help="with mean_noise_m > 0: fewer soundings to average per "
+                                      "cell than this and the submap is gridded (one sounding per cell)")
     outlier_neighbors: int = param(12, min=0, help="spike filter before downsampling (FPS favours outliers): "
                                    "compare each point's z with the median z of its k nearest xy neighbours (0 = off)")
     outlier_min_dz_m: float = param(3.0, min=0.0, help="spike filter: reject |z - median| above "

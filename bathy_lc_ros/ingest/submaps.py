@@ -8,6 +8,7 @@ to ``num_points`` and expressed in the submap frame = DR pose of base_link at th
 from __future__ import annotations
 
 import logging
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -100,6 +101,28 @@ def grid_sample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndar
     return np.sort(first)
 
 
+def sounding_noise(points: np.ndarray) -> float:
+    """Robust sigma (m) of the soundings' vertical noise in (N, 3) ``points``: the z differences of soundings
+    that share an xy cell the size of the mean sounding spacing (1.4826 MAD / sqrt 2). The cells are small enough
+    that relief adds little (a 10 % slope adds ~0.02 m in quadrature at 0.6 m spacing); nan with
+    fewer than 100 such pairs."""
+    P = np.asarray(points, dtype=np.float64)
+    if len(P) < 200:
+        return float("nan")
+    xy = P[:, :2] - P[:, :2].min(axis=0)
+    area = float(np.prod(np.maximum(np.ptp(xy, axis=0), 1e-6)))
+    c = np.sqrt(area / len(P))
+    ij = np.floor(xy / c).astype(np.int64)
+    key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
+    order = np.argsort(key, kind="stable")
+    k, z = key[order], P[order, 2]
+    same = k[1:] == k[:-1]
+    if same.sum() < 100:
+        return float("nan")
+    d = (z[1:] - z[:-1])[same]
+    return float(1.4826 * np.median(np.abs(d)) / np.sqrt(2.0))
+
+
 def grid_mean(points: np.ndarray, n: int, rng: np.random.Generator, clip_m: float = 3.0) -> np.ndarray:
     """``n`` cell points of (N, 3) ``points`` -> (min(n, N), 3): the grid of :func:`grid_sample`, each occupied
     cell's point = the mean of its points within ``clip_m`` (z) of the cell's median (a gridded surface, as
@@ -127,20 +150,28 @@ def grid_mean(points: np.ndarray, n: int, rng: np.random.Generator, clip_m: floa
 
 def downsample(points: np.ndarray, cfg: SubmapConfig, rng: np.random.Generator) -> np.ndarray:
     """Random subsample to ``presample_points``, spike filter, ``cfg.downsample`` to ``num_points``;
-    ``grid_mean`` grids the presample first and spike-filters the cells.
+    ``grid_mean`` grids the presample first and spike-filters the cells; with ``mean_noise_m`` > 0 the presample
+    holds k = (sounding_noise / mean_noise_m)^2 soundings per cell (grid below ``mean_min_soundings``).
 
     (N, 3) -> (<= num_points, 3)."""
-    if len(points) > cfg.presample_points:
-        points = points[np.sort(rng.choice(len(points), cfg.presample_points, replace=False))]
-    if cfg.downsample == "grid_mean":
+    mode, presample = cfg.downsample, cfg.presample_points
+    if mode == "grid_mean" and cfg.mean_noise_m > 0:
+        k = (sounding_noise(points) / cfg.mean_noise_m) ** 2  # nan (too few soundings): no averaging
+        if k >= cfg.mean_min_soundings:
+            presample = int(math.ceil(k * cfg.num_points))
+        else:
+            mode = "grid"
+    if len(points) > presample:
+        points = points[np.sort(rng.choice(len(points), presample, replace=False))]
+    if mode == "grid_mean":
         if len(points) > cfg.num_points:
             points = grid_mean(points, cfg.num_points, rng, cfg.outlier_min_dz_m)
         return points[spike_mask(points, cfg.outlier_neighbors, cfg.outlier_min_dz_m, cfg.outlier_mad_factor)]
     points = points[spike_mask(points, cfg.outlier_neighbors, cfg.outlier_min_dz_m, cfg.outlier_mad_factor)]
     if len(points) > cfg.num_points:
-        if cfg.downsample == "fps":
+        if mode == "fps":
             points = points[farthest_point_sample(points, cfg.num_points)]
-        elif cfg.downsample == "grid":
+        elif mode == "grid":
             points = points[grid_sample(points, cfg.num_points, rng)]
         else:
             points = points[np.sort(rng.choice(len(points), cfg.num_points, replace=False))]

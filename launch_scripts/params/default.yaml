@@ -43,6 +43,8 @@
       min_points: 4096
       seed: 0
       downsample: grid
+      mean_noise_m: 0.0
+      mean_min_soundings: 2.0
       outlier_neighbors: 12
       outlier_min_dz_m: 3.0
       outlier_mad_factor: 4.0
