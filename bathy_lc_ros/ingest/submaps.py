@@ -101,12 +101,13 @@ def grid_sample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndar
     return np.sort(first)
 
 
-def sounding_noise(points: np.ndarray) -> float:
-    """Robust sigma (m) of the soundings' vertical noise in (N, 3) ``points``: the z differences of soundings
-    that share an xy cell the size of the mean sounding spacing (1.4826 MAD / sqrt 2). The cells are small enough
-    that relief adds little (a 10 % slope adds ~0.02 m in quadrature at 0.6 m spacing); nan with
-    fewer than 100 such pairs."""
+def sounding_noise(points: np.ndarray, max_points: int = 30000) -> float:
+    """Robust sigma (m) of the soundings' vertical noise in (N, 3) ``points`` (every k-th of them, at most
+    ``max_points``: cost): the z differences of soundings that share an xy cell the size of the mean sounding
+    spacing (1.4826 MAD / sqrt 2). The cells are small enough that relief adds little (a 10 % slope adds ~0.03 m
+    in quadrature at 1 m spacing); nan with fewer than 100 such pairs."""
     P = np.asarray(points, dtype=np.float64)
+    P = P[::max(1, -(-len(P) // max_points))]
     if len(P) < 200:
         return float("nan")
     xy = P[:, :2] - P[:, :2].min(axis=0)
