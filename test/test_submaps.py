@@ -185,7 +185,8 @@ def test_grid_mean_averages_just_enough_soundings_for_the_noise_asked(rng):
     assert len(G) == auto.num_points
     err = G[:, 2] - seabed(G[:, 0], G[:, 1])
     assert 0.1 < np.std(err) < 0.2  # ~0.15 m (0.45 m raw)
-    every = downsample(noisy, SubmapConfig(downsample="grid_mean", presample_points=10**8), np.random.default_rng(1))
+    every = downsample(noisy, SubmapConfig(downsample="grid_mean", presample_points=10**8, mean_noise_m=0.0),
+                       np.random.default_rng(1))
     assert np.std(every[:, 2] - seabed(every[:, 0], every[:, 1])) < 0.8 * np.std(err)  # all 15 a cell: further
 
 
