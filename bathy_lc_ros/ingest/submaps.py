@@ -63,13 +63,17 @@ def spike_mask(points: np.ndarray, k: int, min_dz: float, mad_factor: float) -> 
     return np.abs(points[:, 2] - med) <= np.maximum(min_dz, mad_factor * sigma)
 
 
+def _cell_keys(xy: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) cell key and (N, 2) cell index of (N, 2) ``xy`` (>= 0) on square cells of size ``c``."""
+    ij = np.floor(xy / c).astype(np.int64)
+    return ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1], ij
+
+
 def _grid_cells(xy: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, float]:
     """The largest xy cell size (bisection, 1 % tolerance) giving >= ``n`` occupied cells of (N, 2) ``xy``
     (>= 0); -> (cell key (N,), cell index (N, 2), cell size)."""
     def cells(c: float) -> tuple[np.ndarray, np.ndarray]:
-        ij = np.floor(xy / c).astype(np.int64)
-        key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
-        return key, ij
+        return _cell_keys(xy, c)
 
     extent = float(np.ptp(xy, axis=0).prod()) or 1.0
     lo, hi = 1e-6, 2.0 * np.sqrt(extent / n) + 1e-6  # hi: too coarse (< n cells) or the full box
@@ -112,9 +116,7 @@ def sounding_noise(points: np.ndarray, max_points: int = 30000) -> float:
         return float("nan")
     xy = P[:, :2] - P[:, :2].min(axis=0)
     area = float(np.prod(np.maximum(np.ptp(xy, axis=0), 1e-6)))
-    c = np.sqrt(area / len(P))
-    ij = np.floor(xy / c).astype(np.int64)
-    key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
+    key, _ = _cell_keys(xy, np.sqrt(area / len(P)))
     order = np.argsort(key, kind="stable")
     k, z = key[order], P[order, 2]
     same = k[1:] == k[:-1]
