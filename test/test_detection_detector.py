@@ -10,7 +10,7 @@ from bathy_lc_ros.config.detection import CandidateConfig, DetectionConfig
 from bathy_lc_ros.detection.candidates import CentreIndex, brute_force_query
 from bathy_lc_ros.detection.detector import CandidateOutcome, LoopClosureDetector
 from bathy_lc_ros.geometry import inv, make_T, pose_error, rot_z, rpy_to_R, transform_points
-from bathy_lc_ros.types import Submap, SubmapFeatures
+from bathy_lc_ros.types import LoopClosure, Submap, SubmapFeatures
 
 # ---------------------------------------------------------------- candidate index
 
@@ -368,3 +368,44 @@ def test_a_closure_retargets_to_the_neighbour_it_predicts_overlaps_more():
     assert [c[0] for c in calls] == [1] and kept == [1]
     calls, kept, _, _ = run({1: 1.0, 2: 0.6}, gain=0.0)  # off
     assert [c[0] for c in calls] == [1] and kept == [1]
+
+
+def test_the_chained_prior_narrows_dr_s_gate_and_anchors_only_what_dr_explains_rigidly():
+    """Pure gating logic (verification stubbed): DR between target 1 (0 m of travel) and the source (1000 m) is
+    unsure by ~10 m. A closure verified under DR's prior becomes a chain anchor only inside DR's rigid gate; one the
+    chained prior verified is kept only inside DR's gate too (a pose DR cannot explain: the anchor was wrong)."""
+    from bathy_lc_ros.detection.verify import Verdict
+    from bathy_lc_ros.verification.chain import ChainedPrior
+
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(-50, 50, (200, 2)), rng.normal(0, 0.1, 200)].astype(np.float32)
+
+    def run(dr_off_m, chained):
+        det = LoopClosureDetector(DetectionConfig(), None)
+        t = Submap(1, 1, np.eye(4), 0, 0, pts, 0.0)
+        s = Submap(2, 2, make_T(t=[30.0, 0.0, 0.0]), 0, 0, pts, 1000.0)
+        for sm in (t, s):
+            det.track.add(sm.id, sm.T_odom_submap, sm.travelled_m)
+        T = make_T(t=[30.0 + dr_off_m, 0.0, 0.0])  # the verified pose, dr_off_m from DR's
+        lc = LoopClosure(2, 1, 2, 1, T, np.eye(6) * 0.01, 20, 1.0, 0.5)
+        calls = []
+
+        def verify(s_, t_, m, n, C, surface, extra_inits=(), T_prior=None, prior_origin="dr"):
+            calls.append(prior_origin)
+            ok = (prior_origin == "chain") == chained
+            return Verdict("closure" if ok else "ambiguous", lc if ok else None, None, [], None)
+        det._verifier.verify = verify
+        det.chain.prior = lambda *a: ChainedPrior(T, np.eye(6) * 0.01, (1, 0))
+        out = []
+        det._register(s, t, None, 20, out)
+        return calls, out, det
+
+    calls, out, det = run(5.0, chained=False)  # within DR's rigid gate: kept and an anchor
+    assert calls == ["dr"] and len(out) == 1 and len(det.chain) == 1 and det.stats.chain_unanchored == 0
+    calls, out, det = run(80.0, chained=False)  # outside it (8 sigma): kept (the verifier said so), never chained through
+    assert len(out) == 1 and len(det.chain) == 0 and det.stats.chain_unanchored == 1
+    calls, out, det = run(5.0, chained=True)  # DR's verification failed, the chained one verified inside DR's gate
+    assert calls == ["dr", "chain"] and len(out) == 1 and det.stats.chain_closures == 1
+    calls, out, det = run(80.0, chained=True)  # the chained pose DR cannot explain: not kept
+    assert calls == ["dr", "chain"] and out == [] and det.stats.chain_dr_implausible == 1
+    assert det.stats.chain_closures == 0 and det.stats.rejected["ambiguous"] == 1  # DR's verdict stands

@@ -45,6 +45,8 @@ class DetectorStats:
     chain_registrations: int = 0  # verified again under a prior chained through a nearby closure (chain_prior)
     chain_closures: int = 0  # of the closures, verified only under that chained prior
     chain_refused_anchors: int = 0  # closures not chained through: the prior chained through earlier ones refused them
+    chain_dr_implausible: int = 0  # verified under a chained prior, but outside DR's own gate: not kept
+    chain_unanchored: int = 0  # closures inside DR's gate only with the distortion allowance: not chained through
     chain_leg_sigma_scale: float = 1.0  # the chained prior's legs: the sigma factor its checks gave (1: the model)
     closures: int = 0  # loop closures returned
     prior_candidates_tested: int = 0  # prior-map candidates whose features were matched
@@ -185,7 +187,7 @@ class LoopClosureDetector:
             return self._reject(t.id, n_matches, "degenerate", v.rms_before, v.rms_after, score)
         if chained is not None:
             self.stats.chain_closures += 1
-        elif within and self.chain is not None:
+        elif within and self.chain is not None and self._rigidly_plausible(s, t, v, C_dr):
             self.chain.add(t.id, s.id, v.closure.T_target_source, v.closure.covariance, t.travelled_m, s.travelled_m)
             self.stats.chain_leg_sigma_scale, self.stats.chain_refused_anchors = (self.chain.leg_sigma_scale,
                                                                                   self.chain.refused)
@@ -206,7 +208,27 @@ class LoopClosureDetector:
         self.stats.chain_registrations += 1
         v = self._verifier.verify(s, t, m, n_matches, cp.covariance, surface, extra_inits,
                                   T_prior=cp.T_target_source, prior_origin="chain")
-        return v if v.closure is not None else None
+        if v.closure is None:
+            return None
+        # the chain narrows DR's prior, it does not replace it: a pose DR's own gate cannot explain means the closure
+        # chained through is wrong (glacial+rand seed 6: an anchor 11 m / 3.5 deg off carried a chained closure 27 m
+        # off, at 3.4 times DR's gate)
+        T_dr = inv(t.T_odom_submap) @ s.T_odom_submap
+        centroid = v.best.fit.centroid if v.best is not None else None
+        if min(self._verifier.dr_gate_d2(T_dr, v.closure.T_target_source, C_dr, centroid)) > self._verifier.gate:
+            self.stats.chain_dr_implausible += 1
+            return None
+        return v
+
+    def _rigidly_plausible(self, s: Submap, t: Submap, v, C_dr: np.ndarray) -> bool:
+        """A closure may anchor the chained prior (chain_prior) only inside DR's rigid gate: one that DR explains
+        only with the distortion allowance leans on a distortion the data did not measure, and a chained prior carries
+        its yaw error along the legs' lever arm (glacial+rand seed 6: two such anchors, 7.5 and 11.4 m off)."""
+        T_dr = inv(t.T_odom_submap) @ s.T_odom_submap
+        ok = self._verifier.dr_gate_d2(T_dr, v.closure.T_target_source, C_dr)[0] <= self._verifier.gate
+        if not ok:
+            self.stats.chain_unanchored += 1
+        return ok
 
     def _learn_dr_scale(self, s: Submap, closures: list[LoopClosure]) -> None:
         """Each closure of ``s`` within the mission tells how far DR really was off (verification.dr_scale_learning)."""

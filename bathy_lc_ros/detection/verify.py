@@ -152,6 +152,17 @@ class PairVerifier:
         d2_dist = mahalanobis2(delta, self._gate_cov(C_dr, fit.centroid)) if v.dr_gate_distortion else d2
         return Hypothesis(origin, T_init, reg, fit, d2, d2_dist)
 
+    def dr_gate_d2(self, T_dr: np.ndarray, T_target_source: np.ndarray, C_dr: np.ndarray,
+                   centroid: np.ndarray | None = None) -> tuple[float, float]:
+        """Mahalanobis^2 of ``T_target_source`` against DR's relative pose ``T_dr`` under ``C_dr``: (rigid, with
+        the distortion allowance at the overlap ``centroid`` (source frame)); the second is the first when
+        dr_gate_distortion is off or there is no centroid. Compare with :attr:`gate`."""
+        delta = se3_delta(T_dr, T_target_source)
+        d2 = mahalanobis2(delta, C_dr)
+        if not self.cfg.verification.dr_gate_distortion or centroid is None:
+            return d2, d2
+        return d2, mahalanobis2(delta, self._gate_cov(C_dr, np.asarray(centroid, dtype=float)))
+
     def _gate_at(self, C_dr: np.ndarray, centroid: np.ndarray) -> np.ndarray:
         """The DR gate's covariance in use for this pair (see :meth:`_plausible`)."""
         return self._gate_cov(C_dr, centroid) if self._distorted else C_dr

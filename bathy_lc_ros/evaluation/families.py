@@ -25,6 +25,10 @@ COLUMNS = ("method", "seed", "submaps", "sources with overlap", "registrable", "
            "gross kept", "recall kept (of registrable)", "NEES mean / median", "ATE DR → corrected (m)", "worse than DR", "top rejections")
 
 
+# the detector's counts of the chained prior (detection/detector.py DetectorStats), kept with each run
+CHAIN_STATS = ("chain_registrations", "chain_closures", "chain_dr_implausible", "chain_unanchored",
+               "chain_refused_anchors")
+
 def simulate_one(preset: str, seed: int, work: Path, sim_overrides: dict | None = None
                  ) -> tuple[Path, dict, float]:
     """→ (bag, mission metadata (revisit, dr_drift), seconds); ``sim_overrides``: SimConfig keys on top of the
@@ -74,6 +78,7 @@ def run_one(preset: str, seed: int, cfg, work: Path, progress: bool = False, met
         "nees_kept": [e.nees for e in kept],
         "ate_dr_m": ate_dr, "ate_corrected_m": ate_c, "worse_than_dr": bool(ate_c > ate_dr + 1e-3),  # a millimetre: no closure kept = the DR trajectory
         "rejected": {k: int(v) for k, v in rej.items()},
+        "chain": {k: s["detector_stats"].get(k) for k in CHAIN_STATS},
         "backend": r.pipeline.backend_stats,
         "errors_kept": [{"source": e.source_id, "target": e.target_id, "m": e.err_fine[0], "deg": e.err_fine[1],
                          "dr_m": e.err_dr[0], "correct": e.correct, "nees": e.nees, "rigid_m": e.err_rigid[0],
