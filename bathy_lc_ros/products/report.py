@@ -102,6 +102,9 @@ def print_summary(summary: dict) -> None:
             ("chained prior: legs' sigma factor, anchors refused",
              f"{_num(summary['detector'].get('chain_leg_sigma_scale'))}, "
              f"{summary['detector'].get('chain_refused_anchors', '-')}"),
+            ("chained prior: closures outside DR's gate, closures not anchored (DR's rigid gate)",
+             f"{summary['detector'].get('chain_dr_implausible', '-')}, "
+             f"{summary['detector'].get('chain_unanchored', '-')}"),
             ("closures accepted", summary["closures_accepted"]),
             ("closures rejected (detector)", _rejected(summary["detector"])),
             ("closures rejected (back-end)", summary["closures_rejected_by_backend"]),
