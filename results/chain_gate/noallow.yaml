@@ -1,0 +1,4 @@
+pipeline:
+  detection:
+    verification:
+      dr_gate_distortion: false
