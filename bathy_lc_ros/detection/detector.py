@@ -213,9 +213,8 @@ class LoopClosureDetector:
         # the chain narrows DR's prior, it does not replace it: a pose DR's own gate cannot explain means the closure
         # chained through is wrong (glacial+rand seed 6: an anchor 11 m / 3.5 deg off carried a chained closure 27 m
         # off, at 3.4 times DR's gate)
-        T_dr = inv(t.T_odom_submap) @ s.T_odom_submap
         centroid = v.best.fit.centroid if v.best is not None else None
-        if min(self._verifier.dr_gate_d2(T_dr, v.closure.T_target_source, C_dr, centroid)) > self._verifier.gate:
+        if min(self._verifier.dr_gate_d2(_T_dr(s, t), v.closure.T_target_source, C_dr, centroid)) > self._verifier.gate:
             self.stats.chain_dr_implausible += 1
             return None
         return v
@@ -224,8 +223,7 @@ class LoopClosureDetector:
         """A closure may anchor the chained prior (chain_prior) only inside DR's rigid gate: one that DR explains
         only with the distortion allowance leans on a distortion the data did not measure, and a chained prior carries
         its yaw error along the legs' lever arm (glacial+rand seed 6: two such anchors, 7.5 and 11.4 m off)."""
-        T_dr = inv(t.T_odom_submap) @ s.T_odom_submap
-        ok = self._verifier.dr_gate_d2(T_dr, v.closure.T_target_source, C_dr)[0] <= self._verifier.gate
+        ok = self._verifier.dr_gate_d2(_T_dr(s, t), v.closure.T_target_source, C_dr)[0] <= self._verifier.gate
         if not ok:
             self.stats.chain_unanchored += 1
         return ok
@@ -236,7 +234,7 @@ class LoopClosureDetector:
             return
         for lc in closures:
             t = self._submaps[lc.target_id]
-            T_dr = inv(t.T_odom_submap) @ s.T_odom_submap
+            T_dr = _T_dr(s, t)
             self.dr_scale.add(se3_delta(T_dr, lc.T_target_source), self.track.relative_covariance(t.id, s.id))
         self.stats.dr_sigma_scale = self.dr_scale.sigma_scale
 
@@ -422,6 +420,11 @@ class LoopClosureDetector:
         st.prior_closures += len(out)
         self.prior.closures_found(s, out)
         return out
+
+
+def _T_dr(s: Submap, t: Submap) -> np.ndarray:
+    """DR's relative pose T_target_source of a pair (odom frame)."""
+    return inv(t.T_odom_submap) @ s.T_odom_submap
 
 
 def _check_submap(s: Submap) -> None:

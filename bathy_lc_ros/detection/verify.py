@@ -147,10 +147,7 @@ class PairVerifier:
         self._t("gicp", t0)
         v = self.cfg.verification
         fit = fit_score(surface, Pfit, reg.T_target_source, v.fit_tau_m, v.fit_max_dist_m)
-        delta = se3_delta(T_prior, reg.T_target_source)
-        d2 = mahalanobis2(delta, C_dr)
-        d2_dist = mahalanobis2(delta, self._gate_cov(C_dr, fit.centroid)) if v.dr_gate_distortion else d2
-        return Hypothesis(origin, T_init, reg, fit, d2, d2_dist)
+        return Hypothesis(origin, T_init, reg, fit, *self.dr_gate_d2(T_prior, reg.T_target_source, C_dr, fit.centroid))
 
     def dr_gate_d2(self, T_dr: np.ndarray, T_target_source: np.ndarray, C_dr: np.ndarray,
                    centroid: np.ndarray | None = None) -> tuple[float, float]:

@@ -29,6 +29,7 @@ COLUMNS = ("method", "seed", "submaps", "sources with overlap", "registrable", "
 CHAIN_STATS = ("chain_registrations", "chain_closures", "chain_dr_implausible", "chain_unanchored",
                "chain_refused_anchors")
 
+
 def simulate_one(preset: str, seed: int, work: Path, sim_overrides: dict | None = None
                  ) -> tuple[Path, dict, float]:
     """→ (bag, mission metadata (revisit, dr_drift), seconds); ``sim_overrides``: SimConfig keys on top of the

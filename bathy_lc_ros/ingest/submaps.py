@@ -72,17 +72,14 @@ def _cell_keys(xy: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
 def _grid_cells(xy: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, float]:
     """The largest xy cell size (bisection, 1 % tolerance) giving >= ``n`` occupied cells of (N, 2) ``xy``
     (>= 0); -> (cell key (N,), cell index (N, 2), cell size)."""
-    def cells(c: float) -> tuple[np.ndarray, np.ndarray]:
-        return _cell_keys(xy, c)
-
     extent = float(np.ptp(xy, axis=0).prod()) or 1.0
     lo, hi = 1e-6, 2.0 * np.sqrt(extent / n) + 1e-6  # hi: too coarse (< n cells) or the full box
-    while len(np.unique(cells(hi)[0])) >= n:
+    while len(np.unique(_cell_keys(xy, hi)[0])) >= n:
         lo, hi = hi, 2.0 * hi
     while hi - lo > 0.01 * hi:
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if len(np.unique(cells(mid)[0])) >= n else (lo, mid)
-    key, ij = cells(lo)
+        lo, hi = (mid, hi) if len(np.unique(_cell_keys(xy, mid)[0])) >= n else (lo, mid)
+    key, ij = _cell_keys(xy, lo)
     return key, ij, lo
 
 
