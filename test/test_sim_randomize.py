@@ -78,3 +78,24 @@ def test_a_draw_over_a_shoal_holds_its_depth_instead_of_surfacing():
     z = m.gt.poses[:, 2, 3]
     alt = z - m.terrain.height(m.gt.poses[:, 0, 3], m.gt.poses[:, 1, 3])
     assert z.max() == pytest.approx(-rc.min_depth_m) and alt.min() >= v.survey.min_altitude_m
+    assert m.metadata["terrain"]["lowered_m"] == 0.0  # flyable at the envelope: the seabed as drawn
+
+
+def test_a_draw_too_shallow_even_for_the_envelope_is_lowered_not_unflyable():
+    """20 m deep with a 3 deg slope: the seabed breaks the surface within the survey. Without
+    survey.deepen_shoals that is an error; the randomiser's draw lowers the whole seabed by the shortfall, and the
+    vehicle then keeps min_altitude_m everywhere, the relief (heights less their mean) unchanged."""
+    import dataclasses
+    cfg = replace_section(get_preset("tiny"), survey=dict(num_lines=2, line_length_m=300.0), mbes=dict(num_beams=64))
+    rc = RandomizationConfig(depth_m=(20.0, 20.0), altitude_m=(30.0, 30.0), num_beams=(64, 64),
+                             amplitude_scale=(1.0, 1.0), regional_slope_deg=(3.0, 3.0))
+    v = randomized(cfg, 0, rc)
+    assert v.survey.deepen_shoals
+    with pytest.raises(ConfigError, match="too shallow to survey"):
+        simulate_mission(dataclasses.replace(v, survey=dataclasses.replace(v.survey, deepen_shoals=False)), 0)
+    m = simulate_mission(v, 0)
+    pose_z = m.gt.poses[:, 2, 3]
+    alt = pose_z - m.terrain.height(m.gt.poses[:, 0, 3], m.gt.poses[:, 1, 3])
+    lowered = m.metadata["terrain"]["lowered_m"]
+    assert lowered > 1.0 and alt.min() >= v.survey.min_altitude_m and pose_z.max() <= -rc.min_depth_m + 1e-6
+    assert m.metadata["terrain"]["depth_mean_m"] == pytest.approx(v.terrain.mean_depth_m + lowered, abs=1.0)

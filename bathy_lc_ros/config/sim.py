@@ -159,6 +159,11 @@ class SurveyConfig:
     min_depth_m: float = param(0.0, min=0.0, max=1000.0, help="Altitude mode: the vehicle's depth envelope; where "
                                "following the seabed at altitude_m would bring it shallower than this, it holds "
                                "this depth (its altitude grows there), m. 0 = such a plan is an error.")
+    deepen_shoals: bool = param(False, help="Altitude mode with min_depth_m: a seabed that rises along the track "
+                                "above min_depth_m + min_altitude_m (too shallow to survey even at the envelope) "
+                                "is lowered as a whole by the shortfall plus 1 m, instead of the plan being an "
+                                "error (the domain randomiser's draws: a shallow depth with a steep slope or tall "
+                                "relief becomes a deeper survey; the metadata's terrain.lowered_m says by how much).")
     follow_smoothing_m: float = param(40.0, min=1.0, max=1000.0,
                                       help="Altitude mode: Gaussian sigma of the followed seabed profile, m.")
     num_lines: int = param(4, min=1, max=200, help="Number of lawn-mower lines.")

@@ -42,7 +42,7 @@ def simulate_one(preset: str, seed: int, work: Path, sim_overrides: dict | None 
     mission = simulate_mission(sc, seed)
     bag = write_mission_bag(mission, work / f"{preset}_{seed}", figure=False)
     meta = {k: mission.metadata.get(k) for k in ("revisit", "dr_drift")}
-    meta["drawn"] = {"depth_m": sc.terrain.mean_depth_m, "altitude_m": sc.survey.altitude_m,
+    meta["drawn"] = {"depth_m": sc.terrain.mean_depth_m + mission.metadata["terrain"].get("lowered_m", 0.0), "altitude_m": sc.survey.altitude_m,
                      "beams": sc.mbes.num_beams, "swath_deg": sc.mbes.swath_deg,
                      "range_noise_m": sc.mbes.range_noise_m, "range_noise_frac": sc.mbes.range_noise_frac,
                      "dropout": sc.mbes.dropout_prob, "outliers": sc.mbes.outlier_prob,

@@ -146,6 +146,20 @@ def _progress(total: int, desc: str, enabled: bool):
                         leave=False)
 
 
+def _lower_shoals(terrain, sv, plan) -> float:
+    """Lower ``terrain`` (in place) so that the seabed along the track lies at least min_depth_m + min_altitude_m
+    + 1 m deep (altitude mode with a depth envelope; survey.deepen_shoals) → metres lowered (0: deep enough)."""
+    if sv.mode != "altitude" or sv.min_depth_m <= 0.0:
+        return 0.0
+    xy, _, _ = plan.path.sample(np.arange(0.0, plan.path.length + 1.0, 1.0))
+    shortfall = float(terrain.height(xy[:, 0], xy[:, 1]).max()) + sv.min_depth_m + sv.min_altitude_m
+    if shortfall <= 0.0:
+        return 0.0
+    terrain.heights -= np.float32(shortfall + 1.0)  # in place: the height lookups share the grid
+    terrain.info.update(terrain.depth_stats())
+    return shortfall + 1.0
+
+
 def simulate_mission(cfg: SimConfig, seed: int, progress: bool = False) -> Mission:
     """Simulate terrain, survey, ground truth, dead reckoning and MBES pings for ``cfg`` (deterministic in seed)."""
     validate(cfg)
@@ -177,6 +191,7 @@ def simulate_mission(cfg: SimConfig, seed: int, progress: bool = False) -> Missi
     reach = min(exp_alt * math.tan(half) * 1.15 + 2.0, mb.max_range_m) + cfg.terrain.margin_m
     extent = (xy[:, 0].min() - reach, xy[:, 0].max() + reach, xy[:, 1].min() - reach, xy[:, 1].max() + reach)
     terrain = generate_terrain(cfg.terrain, extent, r_terrain)
+    terrain.info["lowered_m"] = _lower_shoals(terrain, sv, plan) if sv.deepen_shoals else 0.0  # the prior's plan
     if rp.enabled and rp.line_offset_m:  # the repeat's own lines, across-track on that terrain
         plan = plan_survey(sv, mb.swath_deg, plan_alt, line_offset_m=rp.line_offset_m)
     offset_xy = plan.rect[0]  # where line 0 starts: the true start

@@ -52,7 +52,8 @@ class RandomizationConfig:
     random_directions: bool = param(True, help="random line heading, slope and feature directions")
     min_depth_m: float = param(5.0, min=0.0, max=100.0, help="the vehicle's depth envelope (survey.min_depth_m): "
                                "over a shoal of the drawn relief it holds this depth, keeping at least half its "
-                               "altitude, instead of the draw being unflyable")
+                               "altitude, instead of the draw being unflyable; a seabed too shallow even for that "
+                               "is lowered (survey.deepen_shoals)")
 
     def check(self) -> None:
         for f in dataclasses.fields(self):
@@ -81,7 +82,8 @@ def randomized(cfg: SimConfig, seed: int, rc: RandomizationConfig | None = None)
             "dropout_prob": u(rc.dropout_prob), "outlier_prob": u(rc.outlier_prob),
             "max_range_m": max(cfg.mbes.max_range_m, 3.0 * altitude)}
     survey = {"mode": "altitude", "altitude_m": altitude, "roll_amplitude_deg": u(rc.roll_amplitude_deg),
-              "min_depth_m": rc.min_depth_m, "min_altitude_m": max(5.0, 0.5 * altitude)}  # over a shoal: hold depth
+              "min_depth_m": rc.min_depth_m, "min_altitude_m": max(5.0, 0.5 * altitude),  # over a shoal: hold depth
+              "deepen_shoals": True}  # a shoal too shallow even for that: the seabed is lowered
     if rc.random_directions:
         survey["line_heading_deg"] = u((0.0, 360.0))
     k = logu(rc.amplitude_scale)  # drawn last, so the draws above stay those of the missions before 'dem' existed
