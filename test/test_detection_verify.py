@@ -184,6 +184,44 @@ def test_distortion_allowance_only_when_dr_alone_explains_no_hypothesis(monkeypa
     assert off._decide(None, None, [wide, out], "x", 0, None, None, None, None, None, None).status == "dr_implausible"
 
 
+def test_a_rival_of_the_wider_search_counts_only_when_it_fits_no_worse_than_the_best():
+    """Pure logic of _rival: rivals from a turned landscape or refined at the fine radius (many more GICP starts,
+    more chance fits) count within searched_rival_cost_ratio (1.0) of the best pose's cost; a landscape minimum
+    at the published yaw and the wide radius within ambiguity_cost_ratio (1.5)."""
+    from types import SimpleNamespace
+
+    from bathy_lc_ros.detection.registration import Registration
+    from bathy_lc_ros.detection.verify import Hypothesis
+    from bathy_lc_ros.verification.fit import FitScore
+
+    cfg = DetectionConfig(verification=VerificationConfig(landscape_alternatives=0, fine_correspondence_distance_m=0.0,
+                                                          ambiguity_min_z=0.0))
+    v = PairVerifier(cfg)
+    v._min_overlap = 100
+
+    def h(origin, cost, x):
+        T = geo.make_T(t=[x, 0.0, 0.0])
+        reg = Registration(T, True, 1.0, 0.1, 100, 5, np.eye(6), np.eye(6))
+        return Hypothesis(origin, T, reg, FitScore(cost, 0.2, 0.9, 500, np.zeros(3)), 1.0, 1.0)
+    best = h("dr", 0.05, 0.0)
+    info = SimpleNamespace(covariance=np.eye(6) * 0.01)
+
+    def rival(*others):
+        r, _ = v._rival(best, [best, *others], info, np.eye(4), np.eye(6) * 100.0, None, None, None, None)
+        return None if r is None else r.origin
+    for origin in ("landscape_turned0", "landscape1+fine", "landscape_turned2+fine"):
+        assert rival(h(origin, 0.06, 10.0)) is None  # 1.2 x the best: a chance fit of the wider search
+        assert rival(h(origin, 0.048, 10.0)) == origin  # fits better than the best pose: ambiguous
+    assert rival(h("landscape0", 0.06, 10.0)) == "landscape0"
+    assert rival(h("landscape0", 0.08, 10.0)) is None  # beyond ambiguity_cost_ratio
+    assert rival(h("landscape1+fine", 0.048, 1.0)) is None  # not distinct from the best pose
+    loose = PairVerifier(replace(cfg, verification=replace(cfg.verification, searched_rival_cost_ratio=1.5)))
+    loose._min_overlap = 100
+    r, _ = loose._rival(best, [best, h("landscape_turned0", 0.06, 10.0)], info, np.eye(4), np.eye(6) * 100.0,
+                        None, None, None, None)
+    assert r is not None
+
+
 def test_on_a_noisy_flat_seabed_a_rival_that_fits_worse_beyond_chance_is_no_rival():
     """The flat family's seabed (decimetre micro-relief, simulated terrain) under 0.15 m MBES noise: every pose's
     fit cost is mostly noise, so a landscape minimum 10+ m away fits within 1.41 x the best cost, inside the 1.5

@@ -197,6 +197,29 @@ class VerificationConfig:
                                                   "edges had carried along a weak direction). Measured (SIMULATION, "
                                                   "sand waves seed 2): a closure 8.6 m / 3.2 deg off went back to "
                                                   "1.2 m / 0.2 deg of the truth at 2 m. 0 = off")
+    landscape_turns_deg: tuple[float, ...] = param(factory=lambda: (-2.0, -1.0, 1.0, 2.0), min=-10.0, max=10.0,
+                                                   help="the ambiguity test also searches the landscape with the "
+                                                   "source turned about the overlap by these yaws; its best "
+                                                   "distinct, DR-plausible minima (landscape_alternatives more) "
+                                                   "are GICP starts too: a basin a degree or two off the accepted "
+                                                   "yaw has no minimum at that yaw (e.g. sand waves). Measured "
+                                                   "(SIMULATION, see landscape_fine_refine). Empty = off")
+    landscape_fine_refine: bool = param(True, help="the ambiguity test refines each landscape minimum by GICP at "
+                                        "fine_correspondence_distance_m too (with the fine stage on): GICP's wide "
+                                        "radius pulls the source towards more overlap, and along sand-wave crests "
+                                        "that carries a start in the true basin back onto a wrong accepted pose, "
+                                        "where it is no rival. Measured (SIMULATION, sandwaves+rand seed 0 with "
+                                        "submaps.mean_noise_m 0.15): GICP from the truth slid 13-19 m to the "
+                                        "published poses (overlap 767 -> 1412 points); at 2 m it stayed 2-6 m from "
+                                        "the truth, fitting better than them (cost ratio 0.83-0.95)")
+    searched_rival_cost_ratio: float = param(1.0, min=0.0, help="a rival the ambiguity test found from a turned "
+                                             "landscape or at the fine radius (landscape_turns_deg, "
+                                             "landscape_fine_refine: many more GICP starts, so more chance fits) "
+                                             "counts when it fits within this times the best pose's cost (the "
+                                             "others: ambiguity_cost_ratio). Measured (SIMULATION, offline on the "
+                                             "offered closures of 3 recordings): at 1.0 such rivals flag 7 of 9 "
+                                             "gross sand-wave closures and none of 41 within 2 m; at 1.5 they flag "
+                                             "2 of those 41")
     fine_final_cost_ratio: float = param(1.1, min=0.0, help="coarse to fine: > 0 replaces the best pose by its "
                                          "GICP at fine_correspondence_distance_m when that converges, passes the DR "
                                          "gate, overlaps enough and fits within this times the wide pose's cost; "

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..config.detection import DetectionConfig
 from ..config.drift import DriftConfig
-from ..geometry import inv, make_T, se3_delta, transform_points
+from ..geometry import inv, make_T, rot_z, se3_delta, transform_points
 from ..types import LoopClosure, Submap
 from ..verification.drift import chi2_threshold, horizontal_sigma, mahalanobis2
 from ..verification.fit import FitScore, fit_difference, fit_score
@@ -76,6 +76,12 @@ def _stands_out(d: np.ndarray, cov: np.ndarray | None, min_m2: float) -> bool:
 
 def _close(A: np.ndarray, B: np.ndarray, m: float = 1.0, deg: float = 1.0) -> bool:
     return bool(np.linalg.norm(A[:3, 3] - B[:3, 3]) < m and rotation_angle_deg(A, B) < deg)
+
+
+def _searched_start(h: Hypothesis) -> bool:
+    """A landscape hypothesis started from a turned landscape or refined at the fine radius (the ambiguity test's
+    wider search)."""
+    return h.origin.startswith("landscape_turned") or (h.origin.startswith("landscape") and h.origin.endswith("+fine"))
 
 
 class PairVerifier:
@@ -498,30 +504,20 @@ class PairVerifier:
 
         pool = [h for h in hyps if h is not best and candidate(h)]
         if v.landscape_alternatives > 0:
-            T = best.reg.T_target_source
-            reach = self._reach(C_dr)
-            if reach > v.ambiguity_min_separation_m:
-                land = shift_landscape(Pt, transform_points(T, Ps), v.landscape_cell_m, reach)
-                j0, i0 = len(land.shifts_y) // 2, len(land.shifts_x) // 2
-                c0 = land.cost[j0, i0]
-
-                def plausible(d):
-                    Td = make_T(t=[d[0], d[1], 0.0]) @ T
-                    return (mahalanobis2(se3_delta(T_prior, Td), self._gate_at(C_dr, best.fit.centroid)) <= self.gate
-                            and self._distinct(best, Td, info))
-
-                alts = local_minima(land, v.ambiguity_min_separation_m, 3.0 * c0 + 1e-3,
-                                    limit=v.landscape_alternatives, plausible=plausible) if np.isfinite(c0) else []
-                land_ratio = alts[0].cost / max(c0, 1e-9) if alts else float("inf")
-                if alts and refine:
-                    for k, alt in enumerate(alts):
-                        T0 = make_T(t=[alt.shift[0], alt.shift[1], 0.0]) @ T
-                        if any(_close(T0, h.reg.T_target_source, 2.0, 2.0) for h in pool):
-                            continue
-                        h = self._refine(f"landscape{k}", T0, Ps, Pt, Pfit, surface, T_prior, C_dr)
-                        if candidate(h):
-                            pool.append(h)
-                        hyps.append(h)
+            starts, land_ratio = self._landscape_starts(best, info, T_prior, C_dr, Ps, Pt)
+            # also at the fine radius: along sand-wave crests the wide one's pull onto the target's edges carries
+            # a start in another basin back onto the best pose, where it is no rival
+            radii = [("", None)] + ([("+fine", self._fine_radius())] if v.landscape_fine_refine
+                                    and self._fine_radius() else [])
+            for k, (T0, turned) in enumerate(starts if refine else []):
+                if any(_close(T0, h.reg.T_target_source, 2.0, 2.0) for h in pool):
+                    continue
+                for tag, radius in radii:
+                    h = self._refine(f"landscape{'_turned' if turned else ''}{k}{tag}", T0, Ps, Pt, Pfit, surface,
+                                     T_prior, C_dr, radius)
+                    if candidate(h):
+                        pool.append(h)
+                    hyps.append(h)
         if refine and self._fine_radius() and not best.origin.endswith("+fine"):
             # GICP's wide correspondence radius pulls the source onto the target's edges (more overlap), and on
             # weakly constraining seabed (along sand-wave crests) that pull can carry it metres off; a pose that
@@ -530,8 +526,56 @@ class PairVerifier:
             if candidate(h):
                 pool.append(h)
             hyps.append(h)
-        rivals = [h for h in pool if h.fit.cost <= limit and not self._worse_beyond_chance(best, h, Pfit, surface)]
+        searched = best.fit.cost * v.searched_rival_cost_ratio  # the many turned / fine starts: more chance fits
+        rivals = [h for h in pool if h.fit.cost <= (searched if _searched_start(h) else limit)
+                  and not self._worse_beyond_chance(best, h, Pfit, surface)]
         return (min(rivals, key=lambda h: h.fit.cost) if rivals else None), land_ratio
+
+    def _landscape_starts(self, best: Hypothesis, info, T_prior, C_dr, Ps, Pt
+                          ) -> tuple[list[tuple[np.ndarray, bool]], float]:
+        """GICP starts for the ambiguity test, (pose, turned): the distinct, DR-plausible minima of the terrain-
+        correlation landscape around ``best`` (at its yaw, then the best of those turned about the overlap by
+        landscape_turns_deg, landscape_alternatives of each), and the best such minimum at its yaw relative to the
+        cost at ``best`` (nan: not searched, inf: none)."""
+        v = self.cfg.verification
+        T = best.reg.T_target_source
+        reach = self._reach(C_dr)
+        if reach <= v.ambiguity_min_separation_m:
+            return [], float("nan")
+        B = transform_points(T, Ps)
+        c = B[:, :2].mean(0)
+        gate_cov = self._gate_at(C_dr, best.fit.centroid)
+        starts, land_ratio, c0 = [], float("inf"), float("nan")
+        turned: list[tuple[float, np.ndarray]] = []
+        for yaw in (0.0, *v.landscape_turns_deg):
+            R = rot_z(math.radians(yaw))
+            T_turn = make_T(R, np.r_[c - R[:2, :2] @ c, 0.0]) @ T  # turned about the overlap
+            land = shift_landscape(Pt, transform_points(T_turn @ inv(T), B), v.landscape_cell_m, reach)
+            if yaw == 0.0:
+                c0 = land.cost[len(land.shifts_y) // 2, len(land.shifts_x) // 2]
+                if not np.isfinite(c0):
+                    return [], float("inf")
+
+            def plausible(d, T_turn=T_turn):
+                Td = make_T(t=[d[0], d[1], 0.0]) @ T_turn
+                return (mahalanobis2(se3_delta(T_prior, Td), gate_cov) <= self.gate
+                        and self._distinct(best, Td, info))
+
+            alts = local_minima(land, v.ambiguity_min_separation_m if yaw == 0.0 else 0.0, 3.0 * c0 + 1e-3,
+                                limit=v.landscape_alternatives, plausible=plausible)
+            if yaw == 0.0:
+                land_ratio = alts[0].cost / max(c0, 1e-9) if alts else float("inf")
+                starts += [(make_T(t=[a.shift[0], a.shift[1], 0.0]) @ T, False) for a in alts]
+            else:
+                turned += [(a.cost, make_T(t=[a.shift[0], a.shift[1], 0.0]) @ T_turn) for a in alts]
+        turned.sort(key=lambda ct: ct[0])
+        n = len(starts) + v.landscape_alternatives
+        for _, T0 in turned:  # the best turned basins not already started from
+            if len(starts) >= n:
+                break
+            if not any(_close(T0, S, 2.0, 2.0) for S, _ in starts):
+                starts.append((T0, True))
+        return starts, land_ratio
 
     def _worse_beyond_chance(self, best: Hypothesis, other: Hypothesis, Pfit: np.ndarray, surface: Surface) -> bool:
         """``other`` fits worse than ``best`` by at least ambiguity_min_z cluster-robust standard errors over the

@@ -129,6 +129,13 @@
         landscape_max_shift_m: 100.0
         landscape_alternatives: 4
         fine_correspondence_distance_m: 2.0
+        landscape_turns_deg:
+        - -2.0
+        - -1.0
+        - 1.0
+        - 2.0
+        landscape_fine_refine: true
+        searched_rival_cost_ratio: 1.0
         fine_final_cost_ratio: 1.1
         correlation_hypotheses: 2
         correlation_min_contrast: 3.0
