@@ -27,12 +27,12 @@ import numpy as np
 
 from ..config.detection import DetectionConfig
 from ..config.drift import DriftConfig
-from ..geometry import inv, make_T, rot_z, se3_delta, transform_points
+from ..geometry import inv, make_T, se3_delta, transform_points
 from ..types import LoopClosure, Submap
 from ..verification.drift import chi2_threshold, horizontal_sigma, mahalanobis2
 from ..verification.fit import FitScore, fit_difference, fit_score
 from ..verification.information import ConstraintInformation, constraint_information, model_error_covariance
-from ..verification.landscape import correlation_search, local_minima, shift_landscape
+from ..verification.landscape import correlation_search, local_minima, shift_landscape, turn_about
 from ..verification.refine import refine_with_distortion, undistort
 from ..verification.resolution import shift_resolution, weakest_horizontal_direction
 from ..verification.surface import Surface, build_surface
@@ -504,7 +504,7 @@ class PairVerifier:
 
         pool = [h for h in hyps if h is not best and candidate(h)]
         if v.landscape_alternatives > 0:
-            starts, land_ratio = self._landscape_starts(best, info, T_prior, C_dr, Ps, Pt)
+            starts, land_ratio = self._landscape_starts(best, info, T_prior, C_dr, Ps, Pt, turns=refine)
             # also at the fine radius: along sand-wave crests the wide one's pull onto the target's edges carries
             # a start in another basin back onto the best pose, where it is no rival
             radii = [("", None)] + ([("+fine", self._fine_radius())] if v.landscape_fine_refine
@@ -531,12 +531,12 @@ class PairVerifier:
                   and not self._worse_beyond_chance(best, h, Pfit, surface)]
         return (min(rivals, key=lambda h: h.fit.cost) if rivals else None), land_ratio
 
-    def _landscape_starts(self, best: Hypothesis, info, T_prior, C_dr, Ps, Pt
+    def _landscape_starts(self, best: Hypothesis, info, T_prior, C_dr, Ps, Pt, turns: bool = True
                           ) -> tuple[list[tuple[np.ndarray, bool]], float]:
         """GICP starts for the ambiguity test, (pose, turned): the distinct, DR-plausible minima of the terrain-
         correlation landscape around ``best`` (at its yaw, then the best of those turned about the overlap by
         landscape_turns_deg, landscape_alternatives of each), and the best such minimum at its yaw relative to the
-        cost at ``best`` (nan: not searched, inf: none)."""
+        cost at ``best`` (nan: not searched, inf: none); ``turns`` False: its yaw only (no starts wanted)."""
         v = self.cfg.verification
         T = best.reg.T_target_source
         reach = self._reach(C_dr)
@@ -547,10 +547,10 @@ class PairVerifier:
         gate_cov = self._gate_at(C_dr, best.fit.centroid)
         starts, land_ratio, c0 = [], float("inf"), float("nan")
         turned: list[tuple[float, np.ndarray]] = []
-        for yaw in (0.0, *v.landscape_turns_deg):
-            R = rot_z(math.radians(yaw))
-            T_turn = make_T(R, np.r_[c - R[:2, :2] @ c, 0.0]) @ T  # turned about the overlap
-            land = shift_landscape(Pt, transform_points(T_turn @ inv(T), B), v.landscape_cell_m, reach)
+        for yaw in (0.0, *(v.landscape_turns_deg if turns else ())):
+            T_z = turn_about(c, yaw)  # about the overlap
+            T_turn = T_z @ T
+            land = shift_landscape(Pt, transform_points(T_z, B), v.landscape_cell_m, reach)
             if yaw == 0.0:
                 c0 = land.cost[len(land.shifts_y) // 2, len(land.shifts_x) // 2]
                 if not np.isfinite(c0):

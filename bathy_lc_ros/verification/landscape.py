@@ -117,6 +117,15 @@ class CorrelationPeak(NamedTuple):
     contrast: float  # median cost of its landscape / its cost: ~1.5-2 on a flat bed, 3-6 low relief, 8+ rough
 
 
+def turn_about(centre_xy: np.ndarray, yaw_deg: float) -> np.ndarray:
+    """(4, 4) turn by ``yaw_deg`` about the vertical through ``centre_xy`` (2,)."""
+    from ..geometry import make_T, rot_z
+
+    R = rot_z(np.radians(yaw_deg))
+    c = np.asarray(centre_xy, dtype=float)
+    return make_T(R, np.r_[c - R[:2, :2] @ c, 0.0])
+
+
 def correlation_search(target_points: np.ndarray, source_points: np.ndarray, T_target_source: np.ndarray,
                        max_shift_m: float, yaws_deg=(0.0,), cell_m: float = 2.0, min_overlap_fraction: float = 0.15,
                        min_separation_m: float = 5.0, limit: int = 3, plausible=None) -> list[CorrelationPeak]:
@@ -127,7 +136,7 @@ def correlation_search(target_points: np.ndarray, source_points: np.ndarray, T_t
     A shift counts only where at least ``min_overlap_fraction`` of the smaller cloud's cells overlap (the search
     starts far from the answer, so zero shift is no reference). ``plausible(T (4, 4)) -> bool`` filters the peaks
     (e.g. the DR gate). What it gives GICP is a basin, not a verified pose: periodic and flat seabed give several."""
-    from ..geometry import make_T, rot_z, transform_points
+    from ..geometry import make_T, transform_points
 
     A = np.asarray(target_points, dtype=float)
     B0 = transform_points(np.asarray(T_target_source, dtype=float), np.asarray(source_points, dtype=float))
@@ -135,8 +144,7 @@ def correlation_search(target_points: np.ndarray, source_points: np.ndarray, T_t
     c = B0[:, :2].mean(0)
     found: list[CorrelationPeak] = []
     for yaw in yaws_deg:
-        R = rot_z(np.radians(yaw))
-        T_turn = make_T(R, np.r_[c - R[:2, :2] @ c, 0.0])
+        T_turn = turn_about(c, yaw)
         land = shift_landscape(A, transform_points(T_turn, B0), cell_m, max_shift_m, min_overlap_cells=need)
         if not np.isfinite(land.cost).any():
             continue
