@@ -132,6 +132,15 @@ def test_grid_sample_is_even_like_fps_and_exact_in_count(rng):
     assert len(grid_sample(P[:100], 200, np.random.default_rng(0))) == 100  # fewer points than asked: all
 
 
+def test_the_cell_count_matches_np_unique_on_dense_and_sparse_keys(rng):
+    from bathy_lc_ros.ingest.submaps import _cell_keys, _count_cells
+    xy = rng.uniform(0, 200, (16384, 2))
+    for c in (0.05, 0.7, 1.5, 9.0, 500.0):  # 0.05 m: sparse keys (np.unique); the others: the occupancy array
+        key = _cell_keys(xy, c)[0]
+        assert _count_cells(key) == len(np.unique(key))
+    assert _count_cells(np.array([3, 3, 3])) == 1 and _count_cells(np.array([0, 10**9])) == 2
+
+
 def test_grid_mean_averages_the_noise_down_and_outvotes_spikes(rng):
     from bathy_lc_ros.ingest.submaps import grid_mean, grid_sample
     xy = rng.uniform(-100, 100, (60000, 2))

@@ -69,16 +69,27 @@ def _cell_keys(xy: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
     return ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1], ij
 
 
+def _count_cells(key: np.ndarray) -> int:
+    """len(np.unique(key)) of (N,) keys >= 0: an occupancy array where the keys are dense (O(N), ~30x faster on a
+    submap's 16 k points), np.unique where they are sparse (tiny cells: the array would be large)."""
+    top = int(key.max(initial=-1)) + 1
+    if top > 16 * len(key) + 1024:
+        return len(np.unique(key))
+    occupied = np.zeros(top, dtype=bool)
+    occupied[key] = True
+    return int(np.count_nonzero(occupied))
+
+
 def _grid_cells(xy: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, float]:
     """The largest xy cell size (bisection, 1 % tolerance) giving >= ``n`` occupied cells of (N, 2) ``xy``
     (>= 0); -> (cell key (N,), cell index (N, 2), cell size)."""
     extent = float(np.ptp(xy, axis=0).prod()) or 1.0
     lo, hi = 1e-6, 2.0 * np.sqrt(extent / n) + 1e-6  # hi: too coarse (< n cells) or the full box
-    while len(np.unique(_cell_keys(xy, hi)[0])) >= n:
+    while _count_cells(_cell_keys(xy, hi)[0]) >= n:
         lo, hi = hi, 2.0 * hi
     while hi - lo > 0.01 * hi:
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if len(np.unique(_cell_keys(xy, mid)[0])) >= n else (lo, mid)
+        lo, hi = (mid, hi) if _count_cells(_cell_keys(xy, mid)[0]) >= n else (lo, mid)
     key, ij = _cell_keys(xy, lo)
     return key, ij, lo
 
