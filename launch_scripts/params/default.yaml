@@ -42,8 +42,8 @@
       presample_points: 16384
       min_points: 4096
       seed: 0
-      downsample: grid
-      mean_noise_m: 0.0
+      downsample: grid_mean
+      mean_noise_m: 0.15
       mean_min_soundings: 2.0
       outlier_neighbors: 12
       outlier_min_dz_m: 3.0
