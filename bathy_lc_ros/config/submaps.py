@@ -34,7 +34,7 @@ class SubmapConfig:
                                 "randomised sonars of 0.24-0.40 m): a better map than the plain grid on every run "
                                 "that closed anything (sandwaves+rand 1 31.53 -> 8.19 m, real_dem+rand 0 9.84 -> "
                                 "7.62, weak_nav+rand 0 11.22 -> 7.76, glacial+rand 0 17.03 -> 16.27), gross kept "
-                                "closures 4 -> 3; nothing closed on flat+rand 0 either way")
+                                "closures 4 -> 3; nothing closed on flat+rand 0 or trench+rand 0 either way")
     mean_min_soundings: float = param(2.0, min=1.0, help="with mean_noise_m > 0: fewer soundings to average per "
                                       "cell than this and the submap is gridded (one sounding per cell)")
     outlier_neighbors: int = param(12, min=0, help="spike filter before downsampling (FPS favours outliers): "
